@@ -520,8 +520,9 @@ class SequenceReplayBuffer:
             read_step = torch.as_tensor((steps - first)[:, 0], device=self.device)
         slot = trained % L
 
-        def tensor(x):
-            return torch.as_tensor(x, dtype=torch.float32, device=self.device)
+        def tensor(x):  # zero where no loss is taken, so a batch never holds stale ring slots
+            return torch.as_tensor(np.where(in_episode.reshape(x.shape[:2] + (1,) * (x.ndim - 2)), x, 0),
+                                   dtype=torch.float32, device=self.device)
 
         return SequenceBatch(
             window=self._tokens(n, env, episode_start, shifted=False),

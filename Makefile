@@ -1,0 +1,25 @@
+# The two set-up commands: `make train` (TD3-GPT on HalfCheetah-v4) and `make test`.
+# Each creates the local virtual environment from requirements.txt when it is missing or stale.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+ARGS ?=
+
+.PHONY: train test bench-pendulum-pomdp bench-update-time
+
+$(VENV)/.installed: requirements.txt
+	python3 -m venv $(VENV)
+	$(PY) -m pip install -r requirements.txt
+	touch $@
+
+train: $(VENV)/.installed
+	$(PY) td3_gpt.py $(ARGS)
+
+# tests write nothing into the tree: no bytecode, no pytest cache, runs in temporary folders
+test: $(VENV)/.installed
+	PYTHONDONTWRITEBYTECODE=1 $(PY) -m pytest tests -q -p no:cacheprovider
+
+bench-pendulum-pomdp: $(VENV)/.installed
+	$(PY) bench/pendulum_pomdp.py $(ARGS)
+
+bench-update-time: $(VENV)/.installed
+	$(PY) bench/update_time.py $(ARGS)
