@@ -65,7 +65,7 @@ class Args:
     wandb_entity: Optional[str] = None
     """the entity (team) of wandb's project"""
     capture_video: bool = False
-    """whether to capture videos of the agent performances (the first episode of each evaluation, in `videos/`)"""
+    """whether to capture videos of the agent performances (check out `videos` folder)"""
     save_model: bool = False
     """whether to save checkpoints into the `runs/{run_name}` folder (periodic `checkpoint.pt` and the final model)"""
 
@@ -144,11 +144,12 @@ class Args:
     """evaluation-only mode: load this checkpoint, run --eval-episodes episodes, print the result, exit"""
 
 
-def make_env(env_id, seed, idx, capture_video, run_name, video_every=1):
+def make_env(env_id, seed, idx, capture_video, run_name):
     def thunk():
         if capture_video and idx == 0:
+            os.environ.setdefault("MUJOCO_GL", "egl")  # headless MuJoCo rendering
             env = gym.make(env_id, render_mode="rgb_array")
-            env = gym.wrappers.RecordVideo(env, f"videos/{run_name}", episode_trigger=lambda ep: ep % video_every == 0)
+            env = gym.wrappers.RecordVideo(env, f"videos/{run_name}")
         else:
             env = gym.make(env_id)
         env = gym.wrappers.RecordEpisodeStatistics(env)
@@ -444,6 +445,16 @@ class SequenceReplayBuffer:
         self.pending_episode_step = np.where(done, 0, self.episode_step[slot] + 1).astype(np.int32)
         self.t += 1
 
+    def end_episodes(self):
+        """End every env's episode at the last complete step, as truncated, with the pending observation as its
+        final one: for a resumed run, whose envs start new episodes outside the stored stream."""
+        last, head = (self.t - 1) % self.capacity, self.t % self.capacity
+        for env in range(self.num_envs):
+            if self.t > 0 and not (self.terminations[last, env] or self.truncations[last, env]):
+                self.truncations[last, env] = True
+                self.final_obs[(last, env)] = self.obs[head, env].copy()
+        self.pending_episode_step[:] = 0
+
     def oldest(self):
         """The first step still stored (the head slot overwrote the one before it)."""
         return max(0, self.t - self.capacity + 1)
@@ -719,11 +730,11 @@ if __name__ == "__main__":
 
     # env setup
     envs = gym.vector.SyncVectorEnv(
-        [make_env(args.env_id, args.seed + i, i, False, run_name) for i in range(args.num_envs)],
+        [make_env(args.env_id, args.seed + i, i, args.capture_video, run_name) for i in range(args.num_envs)],
         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
     )
     eval_envs = gym.vector.SyncVectorEnv(
-        [make_env(args.env_id, args.seed + 100_000, 0, args.capture_video, run_name, args.eval_episodes)],
+        [make_env(args.env_id, args.seed + 100_000, 0, args.capture_video and bool(args.eval_checkpoint), run_name)],
         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
     )
     action_low = torch.tensor(envs.single_action_space.low, dtype=torch.float32, device=device)
@@ -768,20 +779,23 @@ if __name__ == "__main__":
     rb = SequenceReplayBuffer(
         args.buffer_size, args.num_envs, obs_dim, act_dim, args.context_len, args.slicing, args.masking, device, args.seed
     )
-    start_iteration = 0
+    start_iteration, updates_start = 0, args.learning_starts
     if checkpoint is not None:
         actor_optimizer.load_state_dict(checkpoint["actor_optimizer"])
         q_optimizer.load_state_dict(checkpoint["q_optimizer"])
         torch.set_rng_state(checkpoint["torch_rng"])
         if checkpoint["buffer"] is not None:
             rb.load_state_dict(checkpoint["buffer"])
+            rb.end_episodes()
+        else:  # refill learning_starts steps, acting with the restored policy, before updating again
+            updates_start = checkpoint["global_step"] + args.learning_starts
         start_iteration = checkpoint["global_step"] // args.num_envs
         print(f"resumed {run_name} at step {checkpoint['global_step']} (replay buffer {'restored' if checkpoint['buffer'] is not None else 'empty'})")
     print(f"replay buffer: {rb.bytes_per_transition():.0f} bytes per stored transition (each observation stored once)")
 
     start_time = time.time()
     last_progress, last_return = start_time, float("nan")
-    stats_sum, n_stats, update_seconds, update_steps = {}, 0, 0.0, 0
+    stats_sum, stats_count, n_updates, update_seconds, update_steps = {}, {}, 0, 0.0, 0
 
     # TRY NOT TO MODIFY: start the game
     obs, _ = envs.reset(seed=args.seed)
@@ -795,7 +809,7 @@ if __name__ == "__main__":
         else:
             with torch.no_grad():
                 actions = agent.act(*rb.acting_window())
-                actions += torch.normal(0, agent.actor.action_scale * args.exploration_noise)
+                actions += torch.randn_like(actions) * agent.actor.action_scale * args.exploration_noise  # per env
                 actions = actions.cpu().numpy().clip(envs.single_action_space.low, envs.single_action_space.high)
 
         # TRY NOT TO MODIFY: execute the game and log data.
@@ -814,7 +828,7 @@ if __name__ == "__main__":
         rb.observe(obs)
 
         # ALGO LOGIC: training.
-        if global_step > args.learning_starts:
+        if global_step > updates_start:
             update_start = time.time()
             data = rb.sample(args.batch_size)
             stats = update_critic(agent, target, q_optimizer, data, args, action_low, action_high)
@@ -826,17 +840,18 @@ if __name__ == "__main__":
                         target_param.data.mul_(1 - args.tau).add_(args.tau * param.data)
             update_seconds += time.time() - update_start
             update_steps += args.num_envs
-            for k, v in stats.items():  # averaged over the log window
+            for k, v in stats.items():  # averaged over the updates of the log window that computed them
                 stats_sum[k] = stats_sum.get(k, 0.0) + v
-            n_stats += 1
+                stats_count[k] = stats_count.get(k, 0) + 1
+            n_updates += 1
 
-            if n_stats == args.log_freq:
+            if n_updates == args.log_freq:
                 for k, v in stats_sum.items():
-                    writer.add_scalar(k, (v / n_stats).item(), global_step)
+                    writer.add_scalar(k, (v / stats_count[k]).item(), global_step)
                 sps = int((iteration + 1 - start_iteration) * args.num_envs / (time.time() - start_time))
                 writer.add_scalar("charts/SPS", sps, global_step)
                 writer.add_scalar("charts/update_time", update_seconds / update_steps, global_step)
-                stats_sum, n_stats, update_seconds, update_steps = {}, 0, 0.0, 0
+                stats_sum, stats_count, n_updates, update_seconds, update_steps = {}, {}, 0, 0.0, 0
 
         if time.time() - last_progress > PROGRESS_SECONDS or iteration == num_iterations - 1:
             last_progress = time.time()

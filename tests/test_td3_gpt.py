@@ -436,3 +436,17 @@ def test_checkpoint_round_trip(tmp_path):
     td3_gpt.update_critic(agent2, target2, q_opt2, b2, args, torch.full((2,), -2.0), torch.full((2,), 2.0))
     for x, y in zip(agent.parameters(), agent2.parameters()):
         assert torch.allclose(x, y)
+
+
+def test_end_episodes_closes_the_stream_for_a_resumed_run():
+    rb = stream_buffer("cross_episode", "zeros")  # env 0 is in episode C (step 6 complete), env 1 in E
+    rb.end_episodes()
+    batch = rb.gather(np.array([6, 6]), np.array([0, 1]))
+    # step 6 now ends its episode, truncated: it bootstraps from the pending observation as its final one
+    assert rows(batch.next_window, 0) == [(6, 0, 0), (7, 106, 206), (8, 107, 207)]
+    assert rows(batch.next_window, 1) == [(16, 115, 215), (17, 116, 216), (18, 117, 217)]
+    assert batch.terminations.tolist() == [[0], [0]] and rb.truncations[6].tolist() == [True, True]
+    rb.observe(np.array([[50.0], [60.0]]))  # the resumed envs' first observations start new episodes
+    window, read_step = rb.acting_window()
+    assert rows(window, 0) == [Z, Z, (50, 0, 0)] and rows(window, 1) == [Z, Z, (60, 0, 0)]
+    assert rows(rb.gather(np.array([6]), np.array([0])).next_window, 0)[-1] == (8, 107, 207)
