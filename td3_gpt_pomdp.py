@@ -299,7 +299,7 @@ class GPT(nn.Module):
             # [o_0, a_0, o_1, a_1, .., o_{M-1}]: a_k is the action taken at step k, i.e. a_{n-1} of step k+1
             o = self.obs_embed(obs) + self.type_embed.weight[0]
             a = self.act_embed(prev_actions[:, 1:]) + self.type_embed.weight[1]
-            x = torch.cat([torch.stack([o[:, :-1], a], dim=2).reshape(B, 2 * M - 2, -1), o[:, -1:]], dim=1)
+            x = torch.cat([torch.stack([o[:, :-1], a], dim=2).reshape(B, 2 * M - 2, o.shape[-1]), o[:, -1:]], dim=1)
             x = x + pos[: 2 * M - 1]
         elif self.conditioning == "embed_concat":
             parts = [self.obs_embed(obs), self.act_embed(prev_actions), self.rew_embed(window.prev_rewards[..., None])]

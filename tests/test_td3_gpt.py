@@ -296,6 +296,13 @@ def test_token_layout(conditioning, order):
         assert gpt.pos_embed.num_embeddings == 2 * 5 - 1
 
 
+@pytest.mark.parametrize("conditioning,order", CONDITIONINGS)
+def test_context_of_one_step(conditioning, order):
+    gpt = td3_gpt.GPT(3, 2, small_args(conditioning=conditioning, cross_attn_order=order, context_len=1)).eval()
+    w = random_window(M=1)
+    assert torch.allclose(gpt(w, torch.zeros(4, dtype=torch.long)), gpt(w), atol=1e-6)
+
+
 def test_embed_concat_token_is_the_concatenation():
     gpt = td3_gpt.GPT(3, 2, small_args(conditioning="embed_concat"))
     assert (gpt.obs_embed.out_features, gpt.act_embed.out_features, gpt.rew_embed.out_features) == (8, 4, 4)
