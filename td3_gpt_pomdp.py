@@ -801,7 +801,7 @@ if __name__ == "__main__":
     stats_sum, stats_count, n_updates, update_seconds, update_steps = {}, {}, 0, 0.0, 0
 
     # TRY NOT TO MODIFY: start the game
-    obs, _ = envs.reset(seed=args.seed)
+    obs, _ = envs.reset(seed=args.seed + start_iteration)  # a resumed run does not replay the first episodes
     rb.observe(obs)
     num_iterations = args.total_timesteps // args.num_envs
     for iteration in range(start_iteration, num_iterations):
