@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 ARGS ?=
 
-.PHONY: train test bench-pendulum-pomdp bench-update-time
+.PHONY: train test report bench-pendulum-pomdp bench-update-time
 
 $(VENV)/.installed: requirements.txt
 	python3 -m venv $(VENV)
@@ -17,6 +17,10 @@ train: $(VENV)/.installed
 # tests write nothing into the tree: no bytecode, no pytest cache, runs in temporary folders
 test: $(VENV)/.installed
 	PYTHONDONTWRITEBYTECODE=1 $(PY) -m pytest tests -q -p no:cacheprovider
+
+# figures and tables from a sweep's logs: make report ARGS="runs/sweeps/rq2_sharing --group-by sharing"
+report: $(VENV)/.installed
+	$(PY) -m results report $(ARGS)
 
 bench-pendulum-pomdp: $(VENV)/.installed
 	$(PY) bench/pendulum_pomdp.py $(ARGS)

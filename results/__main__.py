@@ -1,0 +1,156 @@
+"""python -m results COMMAND: figures and tables from tensorboard logs (see `python -m results COMMAND --help`).
+
+PATH arguments are benchmark.sh sweep folders (runs/sweeps/NAME), folders of runs (runs/) or run folders.
+"""
+
+import argparse
+import json
+import os
+import sys
+
+from . import figures, logs, table
+
+GROUP_HELP = (
+    "how runs are grouped over seeds: 'name' (the run folder's env and exp_name, the default), 'args' "
+    "(the agent and every argument that differs between runs) or argument names, e.g. 'sharing' or "
+    "'conditioning,cross_attn_order'"
+)
+
+
+def load(options):
+    runs, notes = logs.load_runs(options.paths, options.env)
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+    if not runs:
+        raise SystemExit(f"no runs (folders with tensorboard event files) under {' '.join(options.paths)}")
+    groups = logs.group_runs(runs, options.group_by)
+    print(f"{len(runs)} runs in {len(groups)} groups", file=sys.stderr)
+    return groups
+
+
+def tag_file(tag):
+    return tag.replace("/", "_")
+
+
+def cmd_report(options):
+    out = options.out or os.path.join(options.paths[0], "report")
+    os.makedirs(out, exist_ok=True)
+    groups = load(options)
+    written = []
+    tags = [options.return_tag, "charts/episodic_return", options.success_tag]
+    for tag in dict.fromkeys(tags):
+        written.append(figures.plot_curves(groups, tag, os.path.join(out, f"curves_{tag_file(tag)}.png"), options.smooth))
+    written.append(figures.plot_grad_norms(groups, os.path.join(out, "grad_norms.png"), options.smooth))
+    written.append(figures.plot_early_rewards(groups, os.path.join(out, "early_rewards.png")))
+    rows = table.summarize(groups, (options.return_tag, options.success_tag))
+    text = table.markdown(rows, (options.return_tag, options.success_tag))
+    for name, content in (("table.md", text), ("table.json", json.dumps(rows, indent=1) + "\n")):
+        with open(os.path.join(out, name), "w") as f:
+            f.write(content)
+        written.append(os.path.join(out, name))
+    print(text)
+    for path in written:
+        if path:
+            print(f"wrote {path}")
+
+
+def cmd_curves(options):
+    groups = load(options)
+    if figures.plot_curves(groups, options.tag, options.out, options.smooth) is None:
+        raise SystemExit(f"no run logged {options.tag}")
+    print(f"wrote {options.out}")
+
+
+def cmd_table(options):
+    rows = table.summarize(load(options), (options.return_tag, options.success_tag))
+    text = table.markdown(rows, (options.return_tag, options.success_tag))
+    if options.out:
+        with open(options.out, "w") as f:
+            f.write(text)
+        with open(os.path.splitext(options.out)[0] + ".json", "w") as f:
+            json.dump(rows, f, indent=1)
+    print(text)
+
+
+def cmd_gradnorm(options):
+    if figures.plot_grad_norms(load(options), options.out, options.smooth) is None:
+        raise SystemExit("no run logged a grad_norm/* tag")
+    print(f"wrote {options.out}")
+
+
+def cmd_early(options):
+    if figures.plot_early_rewards(load(options), options.out) is None:
+        raise SystemExit("no run logged eval/early_reward_XX tags")
+    print(f"wrote {options.out}")
+
+
+def cmd_tsne(options):
+    from . import tsne
+
+    try:
+        path, infos = tsne.plot_tsne(options.checkpoints, options.out, options.agent, options.episodes, options.color,
+                                     options.clusters, options.action_dim, options.max_points)
+    except tsne.Unsupported as e:
+        raise SystemExit(f"results tsne: {e}")
+    for info in infos:
+        print(f"{info['path']}: {info['steps']} steps of {info['episodes']} episodes, eval return {info['return']:.2f}")
+    print(f"wrote {path}")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m results", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def logs_parser(name, help, out_help, out_required=True):
+        p = sub.add_parser(name, help=help, description=help)
+        p.add_argument("paths", nargs="+", metavar="PATH")
+        p.add_argument("--out", required=out_required, help=out_help)
+        p.add_argument("--group-by", default="name", help=GROUP_HELP)
+        p.add_argument("--env", nargs="+", help="only these env ids")
+        return p
+
+    p = logs_parser("report", "everything: curves, table (md and json), grad-norm and early-reward figures",
+                    "output folder (default: PATH/report)", out_required=False)
+    p.add_argument("--return-tag", default=table.RETURN_TAG)
+    p.add_argument("--success-tag", default=table.SUCCESS_TAG)
+    p.add_argument("--smooth", type=int, default=1, help="moving average over this many logged points (default: 1, none)")
+    p.set_defaults(func=cmd_report)
+
+    p = logs_parser("curves", "learning curves of one tag, mean ± standard error over seeds", "PNG file")
+    p.add_argument("--tag", default=table.RETURN_TAG)
+    p.add_argument("--smooth", type=int, default=1)
+    p.set_defaults(func=cmd_curves)
+
+    p = logs_parser("table", "final and best eval return / success rate per group (markdown)",
+                    "markdown file (a .json beside it gets the numbers)", out_required=False)
+    p.add_argument("--return-tag", default=table.RETURN_TAG)
+    p.add_argument("--success-tag", default=table.SUCCESS_TAG)
+    p.set_defaults(func=cmd_table)
+
+    p = logs_parser("gradnorm", "RQ2: grad_norm/* tags per group (e.g. --group-by sharing)", "PNG file")
+    p.add_argument("--smooth", type=int, default=1)
+    p.set_defaults(func=cmd_gradnorm)
+
+    p = logs_parser("early", "RQ3: eval/early_reward_XX at the last evaluation per group", "PNG file")
+    p.set_defaults(func=cmd_early)
+
+    p = sub.add_parser("tsne", help="t-SNE of final hidden states h_t coloured by action, from checkpoints",
+                       description="t-SNE of final hidden states h_t coloured by action (td3_gpt-style agents; see results/tsne.py)")
+    p.add_argument("checkpoints", nargs="+", metavar="CHECKPOINT", help="checkpoint files or run folders (one panel each)")
+    p.add_argument("--out", required=True, help="PNG file")
+    p.add_argument("--agent", help="the agent script (default: <exp_name>.py in the repository)")
+    p.add_argument("--episodes", type=int, default=5, help="deterministic eval episodes per checkpoint")
+    p.add_argument("--color", choices=["kmeans", "action"], default="kmeans",
+                   help="colour by k-means cluster of the actions, or by one action dimension")
+    p.add_argument("--clusters", type=int, default=6)
+    p.add_argument("--action-dim", type=int, default=0)
+    p.add_argument("--max-points", type=int, default=3000, help="t-SNE on a random subset of at most this many steps")
+    p.set_defaults(func=cmd_tsne)
+
+    options = parser.parse_args(argv)
+    options.func(options)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,59 @@
+"""The results table: final and best evaluation return (and success rate) per group, mean +- standard error over seeds."""
+
+from .logs import mean_se
+
+RETURN_TAG = "eval/episodic_return"
+SUCCESS_TAG = "eval/success_once"
+
+
+def summarize(groups, tags=(RETURN_TAG, SUCCESS_TAG)):
+    """One row per group: env, group label, seeds, and for each tag that the group logged: the last step
+    of its shortest and longest run, final (each run's last value) and best (each run's highest value),
+    mean and standard error over the runs that logged it."""
+    rows = []
+    for (env, label), runs in groups.items():
+        row = {"env": env, "group": label, "seeds": [r.seed for r in runs], "n": len(runs), "runs": [r.path for r in runs]}
+        for tag in tags:
+            logged = [r.scalars[tag] for r in runs if tag in r.scalars and len(r.scalars[tag][0])]
+            if not logged:
+                continue
+            final_mean, final_se = mean_se([values[-1] for _, values in logged])
+            best_mean, best_se = mean_se([values.max() for _, values in logged])
+            row[tag] = {
+                "n": len(logged),
+                "steps": int(min(steps[-1] for steps, _ in logged)),
+                "steps_max": int(max(steps[-1] for steps, _ in logged)),
+                "final": float(final_mean), "final_se": float(final_se),
+                "best": float(best_mean), "best_se": float(best_se),
+            }
+        rows.append(row)
+    return rows
+
+
+def markdown(rows, tags=(RETURN_TAG, SUCCESS_TAG), digits=2):
+    """The rows as a markdown table; a tag's columns appear where some group logged it."""
+    tags = [t for t in tags if any(t in row for row in rows)]
+    header = ["env", "run", "seeds", "steps"]
+    for tag in tags:
+        header += [f"final {tag}", f"best {tag}"]
+    lines = [
+        "Mean ± standard error over seeds. final: each run's last evaluation; best: each run's best evaluation.",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + "|".join(["---"] * len(header)) + "|",
+    ]
+    for row in rows:
+        lo = min((row[t]["steps"] for t in tags if t in row), default=None)
+        hi = max((row[t]["steps_max"] for t in tags if t in row), default=None)
+        steps = "-" if lo is None else str(lo) if lo == hi else f"{lo}-{hi}"  # a range: runs ended at different steps
+        seeds = ",".join(str(s) for s in row["seeds"])
+        cells = [row["env"], row["group"], f"{row['n']} ({seeds})", steps]
+        for tag in tags:
+            if tag in row:
+                s = row[tag]
+                n = "" if s["n"] == row["n"] else f" (n={s['n']})"
+                cells += [f"{s['final']:.{digits}f} ± {s['final_se']:.{digits}f}{n}", f"{s['best']:.{digits}f} ± {s['best_se']:.{digits}f}{n}"]
+            else:
+                cells += ["-", "-"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

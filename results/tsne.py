@@ -1,0 +1,156 @@
+"""t-SNE map of the transformer's final hidden states h_t, coloured by the action taken (the paper's Fig. 4).
+
+From a checkpoint: the agent script is imported as a module from its path (importlib), the agent is
+rebuilt from the checkpoint's args and weights, and the script's own `evaluate` runs a few
+deterministic episodes with its acting context; forward hooks collect h_t (the output of
+`actor_backbone`) and the action (the output of `actor`) at every step.
+
+Supported: agents shaped like td3_gpt.py and td3_gpt_pomdp.py: a module with `Args`, `make_env(env_id,
+seed, idx, capture_video, run_name)`, `ActorCritic(envs, args)` with `actor_backbone` and `actor`
+submodules, and `evaluate(agent, envs, args, device, seed)`; a checkpoint holding "args" and "agent".
+Not supported: agents without that shape (the MLP/LSTM baselines have no transformer backbone; an agent
+whose actor is stochastic or whose env layer differs, e.g. ManiSkill3's GPU envs, needs its own adapter).
+"""
+
+import dataclasses
+import glob
+import importlib.util
+import os
+import sys
+
+import numpy as np
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REQUIRED = ("Args", "make_env", "ActorCritic", "evaluate")
+
+
+class Unsupported(Exception):
+    """The checkpoint or its agent script does not have the shape this tool knows."""
+
+
+def find_checkpoint(path):
+    """A checkpoint file, or the final model (else the last checkpoint.pt) of a run folder."""
+    if os.path.isfile(path):
+        return path
+    found = sorted(glob.glob(os.path.join(path, "*.cleanrl_model"))) or sorted(glob.glob(os.path.join(path, "checkpoint.pt")))
+    if not found:
+        raise FileNotFoundError(f"{path}: no checkpoint (*.cleanrl_model or checkpoint.pt); train with --save-model")
+    return found[0]
+
+
+def import_agent(path):
+    """Import an agent script as a module (its folder goes on sys.path for its own imports)."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path}: no such agent script")
+    folder = os.path.dirname(os.path.abspath(path))
+    if folder not in sys.path:
+        sys.path.insert(0, folder)
+    name = "agent_" + os.path.basename(path)[: -len(".py")].replace("-", "_")
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    missing = [a for a in REQUIRED if not hasattr(module, a)]
+    if missing:
+        raise Unsupported(f"{path} has no {', '.join(missing)}: t-SNE supports td3_gpt-style agents only ({__name__} docstring)")
+    return module
+
+
+def agent_script(args, agent=None):
+    """The agent script: the one given, else <exp_name without grid labels>.py in the repository or the cwd."""
+    if agent:
+        return agent
+    stem = str(args.get("exp_name", "")).split("+")[0]
+    for folder in (REPO, os.getcwd()):
+        candidate = os.path.join(folder, f"{stem}.py")
+        if stem and os.path.isfile(candidate):
+            return candidate
+    raise Unsupported(f"no agent script {stem}.py found for exp_name {args.get('exp_name')!r}: pass --agent PATH")
+
+
+def collect(checkpoint_path, agent=None, episodes=5, seed=None):
+    """Run `episodes` deterministic eval episodes of a checkpoint; returns h (N, d), actions (N, act_dim), info."""
+    import gymnasium as gym
+    import torch
+
+    path = find_checkpoint(checkpoint_path)
+    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(checkpoint, dict) or "args" not in checkpoint or "agent" not in checkpoint:
+        raise Unsupported(f"{path}: not a checkpoint with 'args' and 'agent' (the layout td3_gpt.save_checkpoint writes)")
+    module = import_agent(agent_script(checkpoint["args"], agent))
+    fields = {f.name for f in dataclasses.fields(module.Args)}
+    args = module.Args(**{k: v for k, v in checkpoint["args"].items() if k in fields})
+    args = dataclasses.replace(args, eval_episodes=episodes, capture_video=False, cuda=False)
+    seed = args.seed + 100_000 if seed is None else seed
+    envs = gym.vector.SyncVectorEnv(
+        [module.make_env(args.env_id, seed, 0, False, "tsne")], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+    )
+    net = module.ActorCritic(envs, args)
+    if not (hasattr(net, "actor_backbone") and hasattr(net, "actor")):
+        raise Unsupported(f"{module.__file__}: ActorCritic has no actor_backbone/actor: t-SNE supports td3_gpt-style agents only")
+    net.load_state_dict(checkpoint["agent"])
+    hidden, actions = [], []
+    hooks = [
+        net.actor_backbone.register_forward_hook(lambda m, i, out: hidden.append(out.detach().reshape(-1, out.shape[-1]))),
+        net.actor.register_forward_hook(lambda m, i, out: actions.append(out.detach().reshape(-1, out.shape[-1]))),
+    ]
+    try:
+        returns, lengths, _ = module.evaluate(net, envs, args, torch.device("cpu"), seed=seed)
+    finally:
+        for hook in hooks:
+            hook.remove()
+        envs.close()
+    if len(hidden) != len(actions):
+        raise Unsupported(f"{module.__file__}: evaluate called actor_backbone and actor unequally: not a td3_gpt-style act()")
+    info = {"path": path, "env_id": args.env_id, "exp_name": args.exp_name, "seed": args.seed,
+            "return": float(np.mean(returns)), "episodes": len(returns), "steps": int(np.sum(lengths))}
+    return torch.cat(hidden).numpy(), torch.cat(actions).numpy(), info
+
+
+def embed(hidden, max_points=3000, seed=0):
+    """2-D t-SNE of the hidden states (a random subset of at most max_points); returns the points and their indices."""
+    from sklearn.manifold import TSNE
+
+    rng = np.random.default_rng(seed)
+    index = np.sort(rng.choice(len(hidden), max_points, replace=False)) if len(hidden) > max_points else np.arange(len(hidden))
+    perplexity = float(min(30.0, max(2.0, (len(index) - 1) / 3)))
+    points = TSNE(n_components=2, perplexity=perplexity, init="pca", random_state=seed).fit_transform(hidden[index])
+    return points, index
+
+
+def plot_tsne(checkpoints, path, agent=None, episodes=5, color="kmeans", clusters=6, action_dim=0, max_points=3000):
+    """One t-SNE panel per checkpoint, points coloured by k-means cluster of the actions or by one action dimension."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from sklearn.cluster import KMeans
+
+    fig, axes = plt.subplots(1, len(checkpoints), figsize=(5.2 * len(checkpoints), 4.6), squeeze=False)
+    infos = []
+    for ax, checkpoint in zip(axes[0], checkpoints):
+        hidden, actions, info = collect(checkpoint, agent, episodes)
+        points, index = embed(hidden, max_points)
+        acts = actions[index]
+        if color == "kmeans":
+            k = min(clusters, len(np.unique(acts, axis=0)))
+            km = KMeans(n_clusters=k, n_init=10, random_state=0).fit(acts)
+            for c in np.argsort(km.cluster_centers_[:, 0]):
+                sel = km.labels_ == c
+                centre = ", ".join(f"{a:+.2f}" for a in km.cluster_centers_[c][:3])
+                more = ", .." if acts.shape[1] > 3 else ""
+                ax.scatter(points[sel, 0], points[sel, 1], s=5, color=plt.cm.tab10(c % 10), label=f"a ≈ ({centre}{more})")
+            ax.legend(fontsize=6, markerscale=2, title="action cluster", title_fontsize=7)
+        else:
+            dim = min(action_dim, acts.shape[1] - 1)
+            sc = ax.scatter(points[:, 0], points[:, 1], s=5, c=acts[:, dim], cmap="coolwarm")
+            fig.colorbar(sc, ax=ax, label=f"action[{dim}]")
+        ax.set_title(f"{info['env_id']}: {info['exp_name']} seed {info['seed']}\n"
+                     f"{info['episodes']} episodes, return {info['return']:.1f}, {len(index)} of {len(hidden)} steps", fontsize=8)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        infos.append(info)
+    fig.suptitle("t-SNE of the final hidden states h_t, coloured by action", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path, infos

@@ -1,0 +1,269 @@
+"""Tests of the results toolkit (python -m results): reading logs, grouping over seeds, numbers, figures, t-SNE.
+
+Two sources of logs: event files with known values written here by torch's SummaryWriter (so every
+number of the table is known in advance), and a real sweep of tiny td3_gpt.py runs made by benchmark.sh,
+whose expected numbers are computed independently, straight from the event files' records. Everything
+is written under tmp_path; the toolkit runs as `python -m results` from outside the repository.
+"""
+
+import glob
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from torch.utils.tensorboard import SummaryWriter
+
+sys.dont_write_bytecode = True  # the in-process imports below must not write __pycache__ into the repository
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+
+from results import figures, logs, tsne  # noqa: E402
+
+ENV = dict(os.environ, PYTHONDONTWRITEBYTECODE="1", OMP_NUM_THREADS="1", PYTHONPATH=REPO)
+TD3_GPT = os.path.join(REPO, "td3_gpt.py")
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+TINY = [
+    "--total-timesteps", "200", "--learning-starts", "100", "--batch-size", "16", "--buffer-size", "1000",
+    "--eval-freq", "100", "--eval-episodes", "1", "--d-model", "16", "--n-head", "2", "--d-ff", "32",
+    "--head-hidden", "32", "--context-len", "4", "--log-freq", "10", "--no-cuda", "--save-model",
+]
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+
+def toolkit(*args, cwd):
+    out = subprocess.run([sys.executable, "-m", "results", *args], cwd=cwd, env=ENV, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    return out
+
+
+def assert_png(path):
+    with open(path, "rb") as f:
+        head = f.read(8)
+    assert head == PNG_SIGNATURE, path
+    assert os.path.getsize(path) > 1000, path
+
+
+# ---- logs with known values ---------------------------------------------------------------------------
+
+EVAL = {  # (exp_name, seed) -> eval/episodic_return at steps 100, 200, 300
+    ("agent_a", 1): [-300.0, -120.0, -150.0],
+    ("agent_a", 2): [-250.0, -200.0, -100.0],
+    ("agent_a", 3): [-280.0, -90.0, -110.0],
+    ("agent_b", 1): [-500.0, -400.0, -450.0],
+    ("agent_b", 5): [-480.0, -420.0, -300.0],
+}
+SUCCESS = {("agent_b", 1): [0.0, 0.5, 0.25], ("agent_b", 5): [0.0, 0.0, 1.0]}
+SHARING = {"agent_a": "frozen", "agent_b": "shared"}
+
+
+def write_run(root, env, exp, seed, eval_returns, success=None):
+    run = os.path.join(root, f"{env}__{exp}__{seed}__{1700000000 + seed}")
+    writer = SummaryWriter(run)
+    args = {"exp_name": exp, "seed": seed, "env_id": env, "sharing": SHARING[exp], "context_len": 4, "cuda": False}
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n%s" % "\n".join(f"|{k}|{v}|" for k, v in args.items()))
+    for i, value in enumerate(eval_returns):
+        step = 100 * (i + 1)
+        writer.add_scalar("eval/episodic_return", value, step)
+        if success is not None:
+            writer.add_scalar("eval/success_once", success[i], step)
+        for k in range(3):  # RQ3: early rewards; only the last evaluation's count
+            writer.add_scalar(f"eval/early_reward_{k:02d}", (-10.0 * (k + 1) if i < 2 else seed + k), step)
+    for step in range(10 + seed, 300, 37):  # training episodes end at steps that differ between seeds
+        writer.add_scalar("charts/episodic_return", -step + seed, step)
+    for step in range(10, 310, 10):
+        writer.add_scalar("grad_norm/actor_backbone", (1.0 if SHARING[exp] == "frozen" else 1.1 ** (step / 10)) * seed, step)
+        writer.add_scalar("grad_norm/critic", 2.0 * seed, step)
+    writer.close()
+    return run
+
+
+@pytest.fixture(scope="module")
+def known(tmp_path_factory):
+    root = tmp_path_factory.mktemp("known")
+    runs = root / "runs"
+    for (exp, seed), returns in EVAL.items():
+        write_run(str(runs), "Toy-v1", exp, seed, returns, SUCCESS.get((exp, seed)))
+    write_run(str(runs), "Other-v1", "agent_a", 1, [1.0, 2.0, 3.0])
+    return root
+
+
+def expected(values):
+    mean = statistics.mean(values)
+    se = statistics.stdev(values) / math.sqrt(len(values)) if len(values) > 1 else 0.0
+    return mean, se
+
+
+def test_load_and_group_known_runs(known):
+    runs, notes = logs.load_runs([str(known / "runs")])
+    assert notes == [] and len(runs) == 6
+    groups = logs.group_runs(runs)
+    assert list(groups) == [("Other-v1", "agent_a"), ("Toy-v1", "agent_a"), ("Toy-v1", "agent_b")]
+    assert [r.seed for r in groups[("Toy-v1", "agent_a")]] == [1, 2, 3]
+    run = groups[("Toy-v1", "agent_b")][1]
+    assert run.args["sharing"] == "shared" and run.seed == 5 and run.env == "Toy-v1"
+    steps, values = run.scalars["eval/episodic_return"]
+    assert steps.tolist() == [100, 200, 300] and values.tolist() == EVAL[("agent_b", 5)]
+    # by named arguments, and by every argument that differs (here: the agent and sharing)
+    assert list(logs.group_runs(runs, "sharing")) == [("Other-v1", "sharing=frozen"), ("Toy-v1", "sharing=frozen"),
+                                                      ("Toy-v1", "sharing=shared")]
+    assert ("Toy-v1", "agent=agent_b,sharing=shared") in logs.group_runs(runs, "args")
+    assert [r.env for r in logs.load_runs([str(known / "runs")], envs=["Other-v1"])[0]] == ["Other-v1"]
+
+
+def test_aggregate_mean_and_standard_error():
+    a, b = (np.array([0, 10, 20]), np.array([1.0, 2.0, 3.0])), (np.array([0, 10, 20]), np.array([3.0, 2.0, 7.0]))
+    steps, mean, se, n = logs.aggregate([a, b])
+    assert steps.tolist() == [0, 10, 20] and mean.tolist() == [2.0, 2.0, 5.0] and n == 2
+    assert np.allclose(se, [statistics.stdev([1, 3]) / math.sqrt(2), 0.0, statistics.stdev([3, 7]) / math.sqrt(2)])
+    # different steps: interpolated on the range both runs cover
+    c = (np.array([5, 15, 30]), np.array([0.0, 10.0, 25.0]))
+    steps, mean, se, n = logs.aggregate([a, c])
+    assert steps[0] == 5 and steps[-1] == 20
+    assert np.allclose(mean, (np.interp(steps, *a) + np.interp(steps, *c)) / 2)
+    assert logs.aggregate([(np.array([0, 1]), np.ones(2)), (np.array([5, 6]), np.ones(2))]) is None
+    assert logs.smooth(np.array([1.0, 3.0, 5.0, 7.0]), 2).tolist() == [1.0, 2.0, 4.0, 6.0]
+
+
+def test_report_on_known_logs(known):
+    out = known / "report"
+    printed = toolkit("report", "runs", "--out", str(out), cwd=known).stdout
+    rows = {(r["env"], r["group"]): r for r in json.loads((out / "table.json").read_text())}
+    for exp, seeds in (("agent_a", [1, 2, 3]), ("agent_b", [1, 5])):
+        row = rows[("Toy-v1", exp)]
+        assert row["seeds"] == seeds and row["n"] == len(seeds)
+        got = row["eval/episodic_return"]
+        final, final_se = expected([EVAL[(exp, s)][-1] for s in seeds])
+        best, best_se = expected([max(EVAL[(exp, s)]) for s in seeds])
+        assert got["final"] == pytest.approx(final) and got["final_se"] == pytest.approx(final_se)
+        assert got["best"] == pytest.approx(best) and got["best_se"] == pytest.approx(best_se)
+        assert got["steps"] == 300
+        assert f"| Toy-v1 | {exp} | {len(seeds)} ({','.join(map(str, seeds))}) | 300 | {final:.2f} ± {final_se:.2f} | {best:.2f} ± {best_se:.2f} |" in printed
+    success = rows[("Toy-v1", "agent_b")]["eval/success_once"]
+    assert success["final"] == pytest.approx(0.625) and success["final_se"] == pytest.approx(0.375)
+    assert success["best"] == pytest.approx(0.75) and success["best_se"] == pytest.approx(0.25)
+    assert "eval/success_once" not in rows[("Toy-v1", "agent_a")]
+    assert rows[("Other-v1", "agent_a")]["eval/episodic_return"]["final_se"] == 0.0  # one seed
+    md = (out / "table.md").read_text()
+    assert "final eval/success_once" in md and md.count("\n| ") == 4  # the header and three groups
+    for name in ("curves_eval_episodic_return", "curves_charts_episodic_return", "curves_eval_success_once",
+                 "grad_norms", "early_rewards"):
+        assert_png(out / f"{name}.png")
+
+
+def test_early_rewards_come_from_the_last_evaluation(known):
+    runs, _ = logs.load_runs([str(known / "runs")], envs=["Toy-v1"])
+    ks, values = figures.early_rewards([r for r in runs if r.exp_name == "agent_a"])
+    assert ks == [0, 1, 2]
+    assert values.tolist() == [[s + k for k in range(3)] for s in (1, 2, 3)]
+
+
+def test_figure_commands(known, tmp_path):
+    toolkit("curves", str(known / "runs"), "--tag", "charts/episodic_return", "--smooth", "3",
+            "--out", str(tmp_path / "c.png"), cwd=tmp_path)
+    toolkit("gradnorm", str(known / "runs"), "--group-by", "sharing", "--out", str(tmp_path / "g.png"), cwd=tmp_path)
+    toolkit("early", str(known / "runs"), "--env", "Toy-v1", "--out", str(tmp_path / "e.png"), cwd=tmp_path)
+    toolkit("table", str(known / "runs"), "--out", str(tmp_path / "t.md"), cwd=tmp_path)
+    for name in ("c.png", "g.png", "e.png"):
+        assert_png(tmp_path / name)
+    assert "| Toy-v1 | agent_b |" in (tmp_path / "t.md").read_text()
+    assert json.loads((tmp_path / "t.json").read_text())
+
+
+def test_works_without_wandb(known, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "wandb", None)  # any `import wandb` now fails
+    from results.__main__ import main
+
+    main(["report", str(known / "runs"), "--out", str(tmp_path / "r")])
+    assert (tmp_path / "r" / "table.md").exists()
+
+
+# ---- a real sweep of tiny td3_gpt.py runs -------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sweep")
+    out = subprocess.run(
+        ["bash", os.path.join(REPO, "benchmark.sh"), "--env-ids", "Pendulum-v1", "--seeds", "1", "2", "--workers", "2",
+         "--grid", "sharing=separate,frozen", "--sweep-dir", "sweep", "--", sys.executable, TD3_GPT, *TINY],
+        cwd=root, env=ENV, capture_output=True, text=True, timeout=600,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    return root
+
+
+def event_values(run_dir, tag):
+    """(step, value) records of a tag, read straight from the event file (not through the toolkit's reader)."""
+    from tensorboard.backend.event_processing.event_file_loader import LegacyEventFileLoader
+
+    (path,) = glob.glob(os.path.join(run_dir, "events.out.tfevents.*"))
+    return [(e.step, v.simple_value) for e in LegacyEventFileLoader(path).Load() for v in e.summary.value if v.tag == tag]
+
+
+def test_report_on_a_real_sweep(sweep):
+    printed = toolkit("report", "sweep", cwd=sweep).stdout
+    out = sweep / "sweep" / "report"  # the default: PATH/report
+    rows = json.loads((out / "table.json").read_text())
+    assert [(r["env"], r["group"], r["seeds"]) for r in rows] == [
+        ("Pendulum-v1", "td3_gpt+sharing=frozen", [1, 2]), ("Pendulum-v1", "td3_gpt+sharing=separate", [1, 2])]
+    for row in rows:
+        assert len(row["runs"]) == 2
+        evals = [event_values(run, "eval/episodic_return") for run in row["runs"]]
+        assert all([step for step, _ in e] == [100, 200] for e in evals)
+        final, final_se = expected([e[-1][1] for e in evals])
+        best, best_se = expected([max(v for _, v in e) for e in evals])
+        got = row["eval/episodic_return"]
+        assert got["final"] == pytest.approx(final, rel=1e-6) and got["final_se"] == pytest.approx(final_se, rel=1e-6)
+        assert got["best"] == pytest.approx(best, rel=1e-6) and got["best_se"] == pytest.approx(best_se, rel=1e-6)
+        assert f"| {final:.2f} ± {final_se:.2f} | {best:.2f} ± {best_se:.2f} |" in printed
+    for name in ("curves_eval_episodic_return", "curves_charts_episodic_return", "grad_norms", "early_rewards"):
+        assert_png(out / f"{name}.png")
+    assert not (out / "curves_eval_success_once.png").exists()  # td3_gpt on Pendulum logs no success rate
+
+
+def test_grad_norm_groups_by_sharing(sweep):
+    runs, _ = logs.load_runs([str(sweep / "sweep")])
+    groups = logs.group_runs(runs, "sharing")
+    assert list(groups) == [("Pendulum-v1", "sharing=frozen"), ("Pendulum-v1", "sharing=separate")]
+    for run in groups[("Pendulum-v1", "sharing=frozen")]:  # frozen: no critic gradient reaches the backbone
+        assert np.all(run.scalars["grad_norm/critic_backbone"][1] == 0.0)
+    for run in groups[("Pendulum-v1", "sharing=separate")]:
+        assert np.all(run.scalars["grad_norm/critic_backbone"][1] > 0.0)
+
+
+def test_tsne_from_checkpoints(sweep):
+    run_dirs = sorted(glob.glob(str(sweep / "runs" / "Pendulum-v1__td3_gpt+sharing=*__1__*")))
+    assert len(run_dirs) == 2
+    printed = toolkit("tsne", *run_dirs, "--episodes", "1", "--out", "tsne.png", cwd=sweep).stdout
+    assert_png(sweep / "tsne.png")
+    assert printed.count("200 steps of 1 episodes") == 2
+    path, (info,) = tsne.plot_tsne([run_dirs[0]], str(sweep / "tsne_a.png"), agent=TD3_GPT, episodes=1, color="action")
+    assert_png(path)
+    assert info["steps"] == 200
+    hidden, actions, info = tsne.collect(run_dirs[0], episodes=2)
+    assert hidden.shape == (400, 16) and actions.shape == (400, 1)  # h_t is d_model wide; Pendulum has one action
+    assert np.all(np.abs(actions) <= 2.0) and info["episodes"] == 2
+
+
+def test_tsne_says_what_it_does_not_support(tmp_path):
+    bad = tmp_path / "bad.cleanrl_model"
+    torch.save({"weights": torch.zeros(1)}, bad)
+    with pytest.raises(tsne.Unsupported, match="not a checkpoint with 'args' and 'agent'"):
+        tsne.collect(str(bad))
+    (tmp_path / "mlp_agent.py").write_text("class Args:\n    pass\n")
+    torch.save({"args": {"exp_name": "mlp_agent"}, "agent": {}}, bad)
+    with pytest.raises(tsne.Unsupported, match="td3_gpt-style agents only"):
+        tsne.collect(str(bad), agent=str(tmp_path / "mlp_agent.py"))
+    with pytest.raises(tsne.Unsupported, match="--agent"):
+        tsne.collect(str(bad))
+    (tmp_path / "run").mkdir()
+    with pytest.raises(FileNotFoundError, match="--save-model"):
+        tsne.find_checkpoint(str(tmp_path / "run"))
