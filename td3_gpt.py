@@ -46,6 +46,13 @@ import pomdp_wrappers  # noqa: F401  (registers the MuJoCo-POMDP ids, e.g. HalfC
 
 PROGRESS_SECONDS = 30.0
 """how often the progress line is printed"""
+MODEL_SIZES = {
+    "51k": dict(n_layer=1, n_head=4, d_model=32, d_ff=256),
+    "320k": dict(n_layer=1, n_head=4, d_model=128, d_ff=256),
+    "1m": dict(n_layer=1, n_head=4, d_model=256, d_ff=256),
+    "5m": dict(n_layer=6, n_head=4, d_model=256, d_ff=256),
+}
+"""App. B scaling presets: the paper's scaling table, TD3-GPT column (its "Dim Backbone" 256 is d_ff)"""
 
 
 @dataclass
@@ -112,6 +119,8 @@ class Args:
     """the dropout rate inside the transformer"""
     head_hidden: int = 256
     """the hidden width of the actor and critic heads (MLPs on the backbone's output token)"""
+    model_size: Optional[Literal["51k", "320k", "1m", "5m"]] = None
+    """App. B scaling: set --n-layer --n-head --d-model --d-ff from MODEL_SIZES (None: no preset); a size counts the actor's and the critic's GPT backbones (separate, obs_only, HalfCheetah-v4 obs 17 / act 6: 44k, 273k, 807k, 4.76M), not the heads"""
 
     # The paper's research switches
     conditioning: Literal["obs_only", "interleaved", "embed_concat", "cross_attn"] = "obs_only"
@@ -707,6 +716,8 @@ def load_checkpoint(path):
 
 if __name__ == "__main__":
     args = tyro.cli(Args)
+    if args.model_size is not None:  # App. B scaling: the preset's layers and widths, so the run's args record them
+        args = replace(args, **MODEL_SIZES[args.model_size])
     cli_args = args
     try:
         check_args(args)

@@ -5,6 +5,10 @@ The paper's TD3-GPT: batch 256, context 10, d_model 128, 4 heads, d_ff 256, 1 la
 Compared in the same run, as ratios: every sharing mode, every slicing, and the final block computing only
 the read token (what td3_gpt.py does) against computing every token and slicing [:, -1] afterwards.
 
+Then each GPT agent at its paper size (its defaults) in a short real run on HalfCheetah-v4, reading the
+charts/update_time it logs (seconds of update per env step): td3_gpt.py, sac_gpt.py (batch 1024, d_model 256,
+--utd 0.5), ppo_gpt.py (2048-step rollouts, 10 epochs of 32 minibatches).
+
     python bench/update_time.py            # writes bench/results/update_time.md
 """
 import argparse
@@ -12,7 +16,9 @@ import copy
 import datetime
 import os
 import platform
+import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import replace
 
@@ -86,6 +92,29 @@ def time_update(args, rb, iters, slow=False):
     return sample_s / iters, update_s / iters
 
 
+AGENT_RUNS = [  # (script, flags): the agent's own defaults are the paper's sizes
+    ("td3_gpt.py", ["--total-timesteps", "1200", "--learning-starts", "600", "--log-freq", "100"]),
+    ("sac_gpt.py", ["--total-timesteps", "1600", "--learning-starts", "1200", "--log-freq", "50"]),
+    ("ppo_gpt.py", ["--total-timesteps", "4096"]),
+]
+
+
+def agent_update_time(script, flags, threads):
+    """Mean charts/update_time of a short HalfCheetah-v4 run of an agent at its default (paper) size."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    with tempfile.TemporaryDirectory() as work:
+        cmd = [sys.executable, os.path.join(ROOT, script), "--env-id", "HalfCheetah-v4", "--eval-freq", "0",
+               "--eval-episodes", "1", "--no-cuda", *flags]
+        env = dict(os.environ, OMP_NUM_THREADS=str(threads))
+        subprocess.run(cmd, cwd=work, env=env, check=True, capture_output=True)
+        run = os.path.join(work, "runs", os.listdir(os.path.join(work, "runs"))[0])
+        acc = EventAccumulator(run)
+        acc.Reload()
+        values = [e.value for e in acc.Scalars("charts/update_time")]
+    return float(np.mean(values)), len(values)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--iters", type=int, default=200, help="updates timed per configuration")
@@ -115,6 +144,11 @@ def main():
         reference = reference or total
         rows.append(f"| {name} | {1e3 * sample_s:.2f} | {1e3 * update_s:.2f} | {1e3 * total:.2f} | {total / reference:.2f} |")
         print(rows[-1], flush=True)
+    agent_rows = []
+    for script, flags in AGENT_RUNS:
+        seconds, n = agent_update_time(script, flags, opts.threads)
+        agent_rows.append(f"| {script} | {1e3 * seconds:.1f} | {n} |")
+        print(agent_rows[-1], flush=True)
     rb = buffers["cross_episode"]
     bytes_row = rb.bytes_per_transition()
     cleanrl = 2 * 17 * 4 + 6 * 4 + 4 + 4  # obs, next_obs, action, reward, done as float32
@@ -130,6 +164,12 @@ def main():
         "| configuration | sample (ms) | update (ms) | total (ms/step) | ratio to first row |",
         "|---|---|---|---|---|",
         *rows,
+        "",
+        "## Each agent at its paper size: charts/update_time of a short HalfCheetah-v4 run",
+        "",
+        "| agent | update time (ms per env step) | logged values averaged |",
+        "|---|---|---|",
+        *agent_rows,
         "",
         "## Replay buffer memory (HalfCheetah shapes, 1000-step episodes)",
         "",

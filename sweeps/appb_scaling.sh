@@ -1,7 +1,6 @@
 #!/usr/bin/env bash
 # App. B scaling: TD3-GPT and TD3-MLP at about 51k, 320k, 1M and 5M parameters (the paper's scaling
-# table), on HalfCheetah-v4 and Hopper-v4; seeds 1-4, 1M steps. `--model-size` presets are not in the
-# agents yet: until they are, the flag check stops each part with a clear message (`--dry-run` works).
+# table, via the agents' --model-size presets), on HalfCheetah-v4 and Hopper-v4; seeds 1-4, 1M steps.
 #   sweeps/appb_scaling.sh [benchmark.sh options: --dry-run, --workers N, --slurm ...]
 #   python -m results report runs/sweeps/appb_scaling
 set -euo pipefail

@@ -1,0 +1,207 @@
+"""Benchmark (not a test): baselines/td3_mlp.py on Pendulum-v1 (fully observed), 3 seeds x 15k steps.
+
+The sanity check that the TD3 settings the GPT agents share are right: CleanRL's TD3 with the paper's TD3-MLP
+(2 x 256) and td3_mlp.py's defaults, except learning starts 1000 (Pendulum's episodes are 200 steps). Target: the
+final eval return (deterministic policy, 10 episodes) >= -250 on every seed at 15k steps.
+
+Runs one seed at a time as a subprocess (cwd = --work, OMP_NUM_THREADS = --threads), skipping seeds whose
+event file already reaches the final step, then writes mlp_pendulum.md (per-seed table, mean +- s.e.,
+PASS/FAIL, the command, machine and date), mlp_pendulum.png (mean +- s.e. eval curve) and mlp_pendulum.json
+(the raw curves) into --out.
+
+    .venv/bin/python bench/mlp_pendulum.py                  # 3 seeds x 15k steps (one run at a time)
+    .venv/bin/python bench/mlp_pendulum.py --report-only    # rebuild the report from existing logs
+"""
+
+import argparse
+import datetime
+import glob
+import json
+import math
+import os
+import platform
+import shlex
+import subprocess
+import sys
+
+BENCH = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(BENCH)
+SCRIPT = os.path.join(REPO, "baselines", "td3_mlp.py")
+ENV_ID = "Pendulum-v1"
+EXP_NAME = "td3_mlp_pendulum"
+TARGET = -250.0  # every seed's final eval return must reach this
+FLAGS = ["--env-id", ENV_ID, "--eval-freq", "1000", "--eval-episodes", "10", "--no-cuda"]
+
+
+def parse():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    p.add_argument("--steps", type=int, default=15000, help="--total-timesteps of each run")
+    p.add_argument("--learning-starts", type=int, default=None, help="default: min(1000, steps // 3)")
+    p.add_argument("--threads", type=int, default=1, help="OMP_NUM_THREADS of each run")
+    p.add_argument("--report-only", action="store_true", help="skip running, rebuild the report from existing logs")
+    p.add_argument("--work", default=os.path.join(BENCH, "work"), help="cwd of the runs (runs/ and logs/ go here)")
+    p.add_argument("--out", default=os.path.join(BENCH, "results"), help="where the report, plot and json go")
+    args = p.parse_args()
+    if args.learning_starts is None:
+        args.learning_starts = min(1000, args.steps // 3)
+    return args
+
+
+def run_flags(args, seed):
+    return [*FLAGS, "--seed", str(seed), "--exp-name", EXP_NAME, "--total-timesteps", str(args.steps),
+            "--learning-starts", str(args.learning_starts)]
+
+
+def load_scalars(run_dir):
+    """{tag: [(wall_time, step, value), ...]} of a run's event files."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(run_dir, size_guidance={"scalars": 0})
+    acc.Reload()
+    return {tag: [(e.wall_time, e.step, e.value) for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
+
+
+def find_run(work, seed, steps):
+    """The newest run folder of this seed whose eval curve ends exactly at `steps`, else None."""
+    dirs = glob.glob(os.path.join(work, "runs", f"{ENV_ID}__{EXP_NAME}__{seed}__*"))
+    for d in sorted(dirs, key=lambda d: int(d.rsplit("__", 1)[1]), reverse=True):
+        evals = load_scalars(d).get("eval/episodic_return", [])
+        if evals and evals[-1][1] == steps:
+            return d
+    return None
+
+
+def run_one(args, seed):
+    cmd = [sys.executable, SCRIPT, *run_flags(args, seed)]
+    env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), MKL_NUM_THREADS=str(args.threads))
+    log = os.path.join(args.work, "logs", f"{EXP_NAME}__{seed}__{args.steps}.log")
+    print(f"[run] seed {seed}: {shlex.join(cmd)}\n      log: {log}", flush=True)
+    with open(log, "w") as f:
+        rc = subprocess.call(cmd, cwd=args.work, env=env, stdout=f, stderr=subprocess.STDOUT)
+    if rc != 0:
+        print(f"[run] seed {seed} FAILED (exit {rc}), see {log}", flush=True)
+
+
+def mean_se(xs):
+    n = len(xs)
+    m = sum(xs) / n
+    se = math.sqrt(sum((x - m) ** 2 for x in xs) / (n - 1) / n) if n > 1 else float("nan")
+    return m, se
+
+
+def cpu_model():
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.processor() or "unknown CPU"
+
+
+def main():
+    args = parse()
+    command = shlex.join([sys.executable, os.path.abspath(sys.argv[0])] + sys.argv[1:])
+    os.makedirs(os.path.join(args.work, "logs"), exist_ok=True)
+    os.makedirs(args.out, exist_ok=True)
+
+    if not args.report_only:
+        for seed in args.seeds:
+            done = find_run(args.work, seed, args.steps)
+            if done:
+                print(f"[skip] seed {seed}: {done} already reaches step {args.steps}", flush=True)
+            else:
+                run_one(args, seed)
+
+    runs = {}
+    for seed in args.seeds:
+        d = find_run(args.work, seed, args.steps)
+        if d is None:
+            print(f"[report] seed {seed}: no run reaching step {args.steps}, left out")
+            continue
+        s = load_scalars(d)
+        evals = [(step, v) for _, step, v in s["eval/episodic_return"]]
+        update_time = [v for _, _, v in s.get("charts/update_time", [])]
+        walls = [w for values in s.values() for w, _, _ in values]
+        runs[seed] = {
+            "run_dir": d,
+            "eval": evals,
+            "final": evals[-1][1],
+            "best": max(v for _, v in evals),
+            "update_time": sum(update_time) / len(update_time) if update_time else float("nan"),
+            "sps": s["charts/SPS"][-1][2] if s.get("charts/SPS") else float("nan"),
+            "minutes": (max(walls) - min(walls)) / 60,
+        }
+
+    import torch
+
+    now = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+    lines = [f"# baselines/td3_mlp.py on {ENV_ID}, {args.steps} steps, {len(args.seeds)} seed(s)", "",
+             f"Flags of each run: `{' '.join(run_flags(args, '<seed>'))}` (the rest are td3_mlp.py's defaults: "
+             "2 x 256, CleanRL's TD3 settings).", "",
+             "| seed | final eval return | best eval return | charts/update_time (s per env step, mean) "
+             "| SPS (whole run) | wall time (min) |",
+             "|---|---|---|---|---|---|"]
+    for seed, r in runs.items():
+        lines.append(f"| {seed} | {r['final']:.1f} | {r['best']:.1f} | {r['update_time']:.4f} | {r['sps']:.0f} "
+                     f"| {r['minutes']:.1f} |")
+    complete = len(runs) == len(args.seeds)
+    curve = []
+    if runs:
+        final_m, final_se = mean_se([r["final"] for r in runs.values()])
+        best_m, best_se = mean_se([r["best"] for r in runs.values()])
+        lines += ["", f"- final eval return: **{final_m:.1f} +- {final_se:.1f}** (mean +- s.e. over {len(runs)} seed(s))",
+                  f"- best eval return: {best_m:.1f} +- {best_se:.1f}"]
+        steps = sorted(set.intersection(*[{s for s, _ in r["eval"]} for r in runs.values()]))
+        curves = [dict(r["eval"]) for r in runs.values()]
+        curve = [(s, *mean_se([c[s] for c in curves])) for s in steps]
+        first = next((s for s, m, _ in curve if m >= TARGET), None)
+        lines.append(f"- the mean eval curve first reaches {TARGET:g} at step {first}" if first is not None
+                     else f"- the mean eval curve never reaches {TARGET:g}")
+        passed = sum(r["final"] >= TARGET for r in runs.values())
+        ok = complete and passed == len(runs)
+        verdict = (f"{'PASS' if ok else 'FAIL'}: final eval return >= {TARGET:g} at {args.steps} steps on "
+                   f"{passed}/{len(runs)} seed(s) (every seed must)")
+    else:
+        verdict = "FAIL: no run finished"
+    if not complete:
+        verdict += f" (only {len(runs)}/{len(args.seeds)} seeds finished)"
+    lines += ["", "## Target", "", f"- {verdict}",
+              "", "## Provenance", "", f"- command: `{command}`",
+              f"- machine: {cpu_model()}, {os.cpu_count()} CPUs, {platform.platform()}, Python {platform.python_version()}, "
+              f"torch {torch.__version__}, OMP_NUM_THREADS={args.threads}, one run at a time",
+              f"- date: {now}", ""]
+    md = os.path.join(args.out, "mlp_pendulum.md")
+    with open(md, "w") as f:
+        f.write("\n".join(lines))
+
+    with open(os.path.join(args.out, "mlp_pendulum.json"), "w") as f:
+        json.dump({"env_id": ENV_ID, "steps": args.steps, "command": command, "date": now,
+                   "runs": {str(s): r for s, r in runs.items()}}, f, indent=1)
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    if curve:
+        steps = [s for s, _, _ in curve]
+        mean = [m for _, m, _ in curve]
+        se = [0.0 if math.isnan(e) else e for _, _, e in curve]
+        ax.plot(steps, mean, label=f"td3_mlp.py ({len(runs)} seeds)")
+        ax.fill_between(steps, [m - e for m, e in zip(mean, se)], [m + e for m, e in zip(mean, se)], alpha=0.25)
+    ax.axhline(TARGET, ls="--", color="k", lw=1, label=f"target {TARGET:g}")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("eval/episodic_return")
+    ax.set_title(f"td3_mlp.py on {ENV_ID}: mean +- s.e. over seeds")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(os.path.join(args.out, "mlp_pendulum.png"), dpi=120)
+
+    print(open(md).read())
+    print(f"wrote {args.out}/mlp_pendulum.{{md,png,json}}")
+    print(f"made by: {command}")
+
+
+if __name__ == "__main__":
+    main()
