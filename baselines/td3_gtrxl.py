@@ -1,0 +1,933 @@
+# TD3 with a Gated Transformer-XL backbone (a baseline of the paper), in one file (CleanRL style).
+# Paper: "A New Perspective on Transformers in Online Reinforcement Learning for Continuous Control".
+"""TD3-GTrXL: td3_gpt.py with the GPT replaced by a Gated Transformer-XL (Parisotto et al. 2020).
+
+`diff td3_gpt.py baselines/td3_gtrxl.py` shows only the network. The GTrXL backbone:
+  * identity-map reordering: LayerNorm before each sublayer (attention, ReLU feed-forward), a ReLU on the
+    sublayer's output, and a GRU-type gate in place of each residual: r = sigmoid(W_r y + U_r x),
+    z = sigmoid(W_z y + U_z x - b_g), h = tanh(W_g y + U_g (r * x)), out = (1 - z) * x + z * h, with the
+    gate bias b_g (learned) initialised to 2, so that each block starts close to the identity;
+  * Transformer-XL's relative positional attention: sinusoidal embeddings R of the distance i - j,
+    learned biases u and v (per block), scores (q_i + u) k_j + (q_i + v) W_R R_{i-j}, causal;
+  * a memory: the step read at window position p has as its current segment the --context-len steps ending
+    at p, and as memory the hidden states (the input of each block) of the --mem-len steps before them,
+    computed without gradient from those steps alone (with no memory of their own, as Transformer-XL's first
+    segment); no absolute positions anywhere, and a final LayerNorm as the GPT backbone has.
+
+Memory, and why acting sees what training sees: the replay buffer is td3_gpt.py's SequenceReplayBuffer,
+verbatim, built with windows of context_len + mem_len steps, so a window holds a step's current segment
+AND the steps of its memory, gathered and masked by the same rule as the GPT agents' windows (--slicing,
+--masking: under cross_episode the memory reaches into earlier episodes exactly as a GPT window does, with
+their tokens masked; under within_episode it stops at the episode's first step). The memory's hidden states
+are recomputed from those stored steps by the network at acting and at training time alike: the context
+of step t when acting is the training window of step t, and so is the memory (stored hidden states would
+go stale in a replay buffer). The flags keep their meanings, with the window being context_len + mem_len
+steps: within_episode trains only steps with context_len + mem_len - 1 earlier steps in their episode.
+
+The paper's switches, as in td3_gpt.py:
+  --conditioning  RQ1: obs_only (ObsOnly) or embed_concat (EmbedConcat): one token per step, so that a
+                  segment of steps is a segment of tokens (interleaved and cross_attn are GPT layouts)
+  --sharing       RQ2: separate backbones, one shared backbone, or shared with frozen critic gradients
+  --slicing       RQ3: within_episode, cross_episode (cross-episode slicing), every_token
+  --masking       RQ3: what replaces tokens of earlier episodes under cross-episode slicing
+
+Choices the paper leaves open, made here:
+  * Token inputs of step n are o_n, a_{n-1} and r_n (the reward that came with o_n); at an episode's
+    first step a_{n-1} = 0 and r_n = 0.
+  * embed_concat splits d_model as d/2 (observation) + d/4 (previous action) + rest (reward).
+  * The TD target of step t uses the window ending at o_{t+1}, built by the same rule; at the last
+    step of an episode o_{t+1} is the episode's final observation. Truncation bootstraps from it,
+    termination does not.
+  * every_token: the next-step windows are the same windows shifted by one step; every position is read
+    with its own current segment and memory.
+  * One gradient update per vector-env step, as in CleanRL; --total-timesteps counts env steps.
+  * The final transformer block computes only the token that is read (its query and feed-forward).
+  * Acting and training build a context by the same code (SequenceReplayBuffer); evaluation runs a
+    fresh stream for each evaluation, so its first episode has no earlier one.
+  * --resume continues a run with the checkpoint's own arguments; the envs start a fresh episode.
+"""
+import copy
+import os
+import random
+import sys
+import time
+from dataclasses import asdict, dataclass, replace
+from typing import Literal, NamedTuple, Optional
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import torch.optim as optim
+import tyro
+from torch.utils.tensorboard import SummaryWriter
+
+# baselines/ is not a package: pomdp_wrappers.py lives in the repo root (also for `python baselines/td3_gtrxl.py`)
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import pomdp_wrappers  # noqa: E402, F401  (registers the MuJoCo-POMDP ids, e.g. HalfCheetah-P-v4)
+
+PROGRESS_SECONDS = 30.0
+"""how often the progress line is printed"""
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment"""
+    seed: int = 1
+    """seed of the experiment"""
+    torch_deterministic: bool = True
+    """if toggled, `torch.backends.cudnn.deterministic=False`"""
+    cuda: bool = True
+    """if toggled, cuda will be enabled by default"""
+    track: bool = False
+    """if toggled, this experiment will be tracked with Weights and Biases"""
+    wandb_project_name: str = "transformers-online-rl"
+    """the wandb's project name"""
+    wandb_entity: Optional[str] = None
+    """the entity (team) of wandb's project"""
+    capture_video: bool = False
+    """whether to capture videos of the agent performances (check out `videos` folder)"""
+    save_model: bool = False
+    """whether to save checkpoints into the `runs/{run_name}` folder (periodic `checkpoint.pt` and the final model)"""
+
+    # Algorithm specific arguments
+    env_id: str = "HalfCheetah-v4"
+    """the id of the environment (gymnasium MuJoCo, or a MuJoCo-POMDP id such as HalfCheetah-P-v4)"""
+    total_timesteps: int = 1000000
+    """total env steps of the experiments (over all parallel envs)"""
+    learning_rate: float = 3e-4
+    """the learning rate of the optimizer"""
+    num_envs: int = 1
+    """the number of parallel game environments (each env's stream is kept separate)"""
+    buffer_size: int = int(1.5e6)
+    """the replay memory buffer size (env steps over all envs)"""
+    gamma: float = 0.99
+    """the discount factor gamma"""
+    tau: float = 0.005
+    """target smoothing coefficient (default: 0.005)"""
+    batch_size: int = 256
+    """the batch size of sample from the reply memory"""
+    policy_noise: float = 0.2
+    """the scale of policy noise"""
+    exploration_noise: float = 0.1
+    """the scale of exploration noise"""
+    learning_starts: int = 25000
+    """timestep to start learning"""
+    policy_frequency: int = 2
+    """the frequency of training policy (delayed)"""
+    noise_clip: float = 0.5
+    """noise clip parameter of the Target Policy Smoothing Regularization"""
+
+    # GTrXL backbone
+    context_len: int = 10
+    """the number of env steps in the current segment (a window holds context_len + mem_len steps)"""
+    mem_len: int = 10
+    """the number of earlier env steps whose hidden states are the memory (0: none; default 10, as --context-len)"""
+    n_layer: int = 1
+    """the number of transformer blocks"""
+    n_head: int = 4
+    """the number of attention heads (must divide d_model)"""
+    d_model: int = 128
+    """the width of the transformer"""
+    d_ff: int = 256
+    """the hidden width of the transformer's feed-forward"""
+    dropout: float = 0.0
+    """the dropout rate inside the transformer"""
+    head_hidden: int = 256
+    """the hidden width of the actor and critic heads (MLPs on the backbone's output token)"""
+
+    # The paper's research switches
+    conditioning: Literal["obs_only", "embed_concat"] = "obs_only"
+    """RQ1: what the tokens hold: ObsOnly, or EmbedConcat of (o_n, a_{n-1}, r_n) (one token per step)"""
+    sharing: Literal["separate", "shared", "frozen"] = "separate"
+    """RQ2: separate backbones; one shared by actor and critic losses; shared but frozen for the critic (actor loss only)"""
+    slicing: Literal["within_episode", "cross_episode", "every_token"] = "cross_episode"
+    """RQ3: train steps with a full in-episode window; every step with windows crossing episodes; a loss at every token"""
+    masking: Literal["none", "zeros", "first_obs"] = "first_obs"
+    """RQ3, cross_episode only: what replaces tokens of earlier episodes (none keeps them)"""
+
+    # Evaluation, logging and checkpoints
+    eval_freq: int = 10000
+    """evaluate the deterministic policy every this many env steps (0: only at the end)"""
+    eval_episodes: int = 10
+    """the number of evaluation episodes (the paper uses 100)"""
+    early_steps: int = 14
+    """log the mean eval reward of each of the first this many steps of an episode (RQ3)"""
+    log_freq: int = 100
+    """log losses, gradient norms and SPS every this many updates"""
+    checkpoint_freq: int = 50000
+    """with --save-model, write `checkpoint.pt` every this many env steps"""
+    save_buffer: bool = False
+    """with --save-model, also store the replay buffer in checkpoints (so --resume continues without refilling)"""
+    resume: Optional[str] = None
+    """path of a checkpoint to continue a killed run from (its own arguments are used)"""
+    eval_checkpoint: Optional[str] = None
+    """evaluation-only mode: load this checkpoint, run --eval-episodes episodes, print the result, exit"""
+
+
+def make_env(env_id, seed, idx, capture_video, run_name):
+    def thunk():
+        if capture_video and idx == 0:
+            os.environ.setdefault("MUJOCO_GL", "egl")  # headless MuJoCo rendering
+            env = gym.make(env_id, render_mode="rgb_array")
+            env = gym.wrappers.RecordVideo(env, f"videos/{run_name}")
+        else:
+            env = gym.make(env_id)
+        env = gym.wrappers.RecordEpisodeStatistics(env)
+        env.action_space.seed(seed)
+        return env
+
+    return thunk
+
+
+def check_args(args):
+    """Fail before any work, in one line that says what to change."""
+    if args.context_len < 1:
+        raise ValueError(f"--context-len must be >= 1 (got {args.context_len})")
+    if args.mem_len < 0:
+        raise ValueError(f"--mem-len must be >= 0 (got {args.mem_len})")
+    if args.n_layer < 1 or args.d_model < 1 or args.d_ff < 1 or args.n_head < 1:
+        raise ValueError("--n-layer, --n-head, --d-model and --d-ff must be >= 1")
+    if args.d_model % args.n_head != 0:
+        raise ValueError(f"--n-head {args.n_head} does not divide --d-model {args.d_model}: pick heads that divide the width")
+    if args.conditioning == "embed_concat" and args.d_model < 4:
+        raise ValueError("embed_concat splits --d-model into obs/action/reward parts: use --d-model >= 4")
+    if not 0.0 <= args.dropout < 1.0:
+        raise ValueError(f"--dropout must lie in [0, 1) (got {args.dropout})")
+    if args.num_envs < 1 or args.batch_size < 1 or args.policy_frequency < 1 or args.eval_episodes < 1:
+        raise ValueError("--num-envs, --batch-size, --policy-frequency and --eval-episodes must be >= 1")
+    if args.buffer_size // args.num_envs < args.context_len + args.mem_len + 2:
+        raise ValueError(f"--buffer-size must hold at least context_len + mem_len + 2 = {args.context_len + args.mem_len + 2} steps per env")
+    if args.eval_freq < 0 or args.early_steps < 0 or args.log_freq < 1 or args.checkpoint_freq < 1:
+        raise ValueError("--eval-freq and --early-steps must be >= 0, --log-freq and --checkpoint-freq >= 1")
+    for flag, path in (("--resume", args.resume), ("--eval-checkpoint", args.eval_checkpoint)):
+        if path is not None and not os.path.isfile(path):
+            raise ValueError(f"{flag} {path}: no such checkpoint file")
+    if args.env_id not in gym.registry:
+        raise ValueError(
+            f"unknown env id {args.env_id!r}: use a registered gymnasium id (e.g. HalfCheetah-v4, Pusher-v5) "
+            f"or a MuJoCo-POMDP id (e.g. HalfCheetah-P-v4, Pendulum-P-v1)"
+        )
+
+
+def check_env(env_id):
+    """The agent needs a Box action space and a flat Box observation."""
+    try:
+        env = gym.make(env_id)
+    except Exception as e:  # e.g. Pusher-v4 needs mujoco<3 under gymnasium 1.x
+        raise ValueError(f"cannot make env {env_id!r} ({type(e).__name__}: {e}); for Pusher use Pusher-v5") from None
+    obs_space, act_space = env.observation_space, env.action_space
+    env.close()
+    if not isinstance(act_space, gym.spaces.Box):
+        raise ValueError(f"{env_id} has a {type(act_space).__name__} action space: TD3 needs continuous (Box) actions")
+    if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
+        raise ValueError(f"{env_id} has a {obs_space} observation: this agent needs a flat Box observation vector")
+
+
+class Window(NamedTuple):
+    """Context windows, one per row: for each of the M steps n, o_n, a_{n-1} and r_n (SPEC's notation)."""
+
+    obs: torch.Tensor  # (B, M, obs_dim)
+    prev_actions: torch.Tensor  # (B, M, act_dim)
+    prev_rewards: torch.Tensor  # (B, M)
+
+
+# ALGO LOGIC: initialize agent here:
+def relative_positions(length, d_model, device):
+    """Transformer-XL's sinusoidal embeddings R_k of the distances k = 0 .. length - 1, as (length, d_model)."""
+    inv_freq = 1.0 / (10000 ** (torch.arange(0, d_model, 2, device=device, dtype=torch.float32) / d_model))
+    angles = torch.arange(length, device=device, dtype=torch.float32)[:, None] * inv_freq
+    return torch.cat([angles.sin(), angles.cos()], dim=-1)[:, :d_model]
+
+
+class RelativeAttention(nn.Module):
+    """Transformer-XL's multi-head attention with relative positions, causal, over the memory and the segment."""
+
+    def __init__(self, d_model, n_head, dropout):
+        super().__init__()
+        self.n_head = n_head
+        self.dropout = dropout
+        self.query = nn.Linear(d_model, d_model)
+        self.key_value = nn.Linear(d_model, 2 * d_model)
+        self.pos_key = nn.Linear(d_model, d_model, bias=False)  # W_R: the keys of the relative positions
+        self.u = nn.Parameter(torch.zeros(n_head, d_model // n_head))  # content bias of the scores
+        self.v = nn.Parameter(torch.zeros(n_head, d_model // n_head))  # position bias of the scores
+        self.proj = nn.Linear(d_model, d_model)
+        self.resid_dropout = nn.Dropout(dropout)
+
+    def forward(self, x, context, valid):
+        """x (B, Tq, C): the last Tq tokens of context (B, Tk, C); valid (B, Tk): the keys that exist (an absent
+        token attends to itself only, so that no row is empty). Scores (q_i + u) k_j + (q_i + v) W_R R_{i-j}, i >= j."""
+        B, Tq, C = x.shape
+        Tk, H = context.shape[1], self.n_head
+        q = self.query(x).view(B, Tq, H, C // H).transpose(1, 2)
+        k, v = self.key_value(context).split(C, dim=2)
+        k = k.view(B, Tk, H, C // H).transpose(1, 2)
+        v = v.view(B, Tk, H, C // H).transpose(1, 2)
+        r = self.pos_key(relative_positions(Tk, C, x.device)).view(Tk, H, C // H).transpose(0, 1)
+        distance = (Tk - Tq + torch.arange(Tq, device=x.device))[:, None] - torch.arange(Tk, device=x.device)
+        position_scores = torch.einsum("bhqd,hkd->bhqk", q + self.v[:, None], r)  # by distance k
+        position_scores = position_scores.gather(-1, distance.clamp(min=0).expand(B, H, Tq, Tk)) / (C // H) ** 0.5
+        allowed = (distance >= 0) & (valid[:, None, None, :] | (distance == 0))
+        y = F.scaled_dot_product_attention(  # the content scores (q_i + u) k_j, plus the position scores as a bias
+            q + self.u[:, None], k, v, attn_mask=position_scores.masked_fill(~allowed, float("-inf")),
+            dropout_p=self.dropout if self.training else 0.0,
+        )
+        return self.resid_dropout(self.proj(y.transpose(1, 2).reshape(B, Tq, C)))
+
+
+class GRUGate(nn.Module):
+    """GTrXL's GRU-type gate in place of a residual: x the residual stream, y the sublayer's (ReLU'd) output;
+    the gate bias b_g = 2 keeps z near sigmoid(-2) at first, so that the block starts close to the identity."""
+
+    def __init__(self, d_model, gate_bias=2.0):
+        super().__init__()
+        self.w = nn.Linear(d_model, 3 * d_model, bias=False)  # W_r, W_z, W_g
+        self.u = nn.Linear(d_model, 2 * d_model, bias=False)  # U_r, U_z
+        self.u_g = nn.Linear(d_model, d_model, bias=False)  # U_g
+        self.gate_bias = nn.Parameter(torch.full((d_model,), gate_bias))  # b_g
+
+    def forward(self, x, y):
+        wr, wz, wg = self.w(y).chunk(3, dim=-1)
+        ur, uz = self.u(x).chunk(2, dim=-1)
+        r = torch.sigmoid(wr + ur)
+        z = torch.sigmoid(wz + uz - self.gate_bias)
+        h = torch.tanh(wg + self.u_g(r * x))
+        return (1 - z) * x + z * h
+
+
+class GatedBlock(nn.Module):
+    """GTrXL block (identity-map reordering): LayerNorm before each sublayer, ReLU on its output, gates for residuals."""
+
+    def __init__(self, d_model, n_head, d_ff, dropout):
+        super().__init__()
+        self.ln_1 = nn.LayerNorm(d_model)
+        self.attn = RelativeAttention(d_model, n_head, dropout)
+        self.gate_1 = GRUGate(d_model)
+        self.ln_2 = nn.LayerNorm(d_model)
+        self.mlp = nn.Sequential(nn.Linear(d_model, d_ff), nn.ReLU(), nn.Linear(d_ff, d_model), nn.Dropout(dropout))
+        self.gate_2 = GRUGate(d_model)
+
+    def forward(self, x, memory, valid, last_only=False):
+        """x (B, T, d) a segment, memory (B, m, d) the hidden states before it or None, valid (B, m + T);
+        last_only: compute only the segment's last token (its query and feed-forward)."""
+        context = self.ln_1(x if memory is None else torch.cat([memory, x], dim=1))
+        if last_only:
+            x = x[:, -1:]
+        x = self.gate_1(x, F.relu(self.attn(context[:, -x.shape[1]:], context, valid)))
+        return self.gate_2(x, F.relu(self.mlp(self.ln_2(x))))
+
+
+class GTrXL(nn.Module):
+    """The backbone: a token per step by --conditioning (RQ1), GTrXL blocks over a current segment with a memory of
+    the steps before it, final LayerNorm -> h."""
+
+    def __init__(self, obs_dim, act_dim, args):
+        super().__init__()
+        d = args.d_model
+        self.context_len, self.mem_len = args.context_len, args.mem_len
+        self.conditioning = args.conditioning
+        if self.conditioning == "embed_concat":
+            d_obs, d_act = d // 2, d // 4
+            self.obs_embed = nn.Linear(obs_dim, d_obs)
+            self.act_embed = nn.Linear(act_dim, d_act)
+            self.rew_embed = nn.Linear(1, d - d_obs - d_act)
+        else:
+            self.obs_embed = nn.Linear(obs_dim, d)
+        self.drop = nn.Dropout(args.dropout)
+        self.blocks = nn.ModuleList([GatedBlock(d, args.n_head, args.d_ff, args.dropout) for _ in range(args.n_layer)])
+        self.ln_f = nn.LayerNorm(d)
+
+    def forward(self, window, read_step=None):
+        """h of step read_step (B,) of each window as (B, 1, d), or of every step as (B, W, d) when None.
+
+        The step read at position p sees positions <= p only: its current segment is the context_len steps ending
+        at p, its memory the mem_len steps before them; positions before the window's first are absent.
+        """
+        obs = window.obs
+        B, W = obs.shape[:2]
+        if self.conditioning == "embed_concat":
+            parts = [self.obs_embed(obs), self.act_embed(window.prev_actions), self.rew_embed(window.prev_rewards[..., None])]
+            x = self.drop(torch.cat(parts, dim=-1))
+        else:
+            x = self.drop(self.obs_embed(obs))
+        reads = torch.arange(W, device=x.device).expand(B, W) if read_step is None else read_step[:, None]
+        # each read step's frame, its memory and current segment: the mem_len + context_len positions ending at it,
+        # so that acting on a short window and training on a full one give a step the same segment and memory
+        m, K, frame_len = self.mem_len, reads.shape[1], self.mem_len + self.context_len
+        pos = reads[..., None] - frame_len + 1 + torch.arange(frame_len, device=x.device)  # (B, K, frame_len)
+        valid = (pos >= 0).view(B * K, frame_len)
+        frame = x[torch.arange(B, device=x.device)[:, None, None], pos.clamp(min=0)].view(B * K, frame_len, -1)
+        memory = [None] * len(self.blocks)
+        if m > 0:
+            with torch.no_grad():  # the memory: each block's input over the mem_len steps, stop-gradient (Transformer-XL)
+                h = memory[0] = frame[:, :m].detach()
+                for i, block in enumerate(self.blocks[:-1]):
+                    h = memory[i + 1] = block(h, None, valid[:, :m])
+        h = frame[:, m:]
+        for i, block in enumerate(self.blocks):
+            h = block(h, memory[i], valid, last_only=i == len(self.blocks) - 1)
+        return self.ln_f(h.view(B, K, -1))
+
+
+class Actor(nn.Module):
+    def __init__(self, env, d_model, hidden):
+        super().__init__()
+        self.fc1 = nn.Linear(d_model, hidden)
+        self.fc2 = nn.Linear(hidden, hidden)
+        self.fc_mu = nn.Linear(hidden, np.prod(env.single_action_space.shape))
+        # action rescaling
+        self.register_buffer(
+            "action_scale",
+            torch.tensor((env.single_action_space.high - env.single_action_space.low) / 2.0, dtype=torch.float32),
+        )
+        self.register_buffer(
+            "action_bias",
+            torch.tensor((env.single_action_space.high + env.single_action_space.low) / 2.0, dtype=torch.float32),
+        )
+
+    def forward(self, h):
+        x = F.relu(self.fc1(h))
+        x = F.relu(self.fc2(x))
+        return torch.tanh(self.fc_mu(x)) * self.action_scale + self.action_bias
+
+
+class QNetwork(nn.Module):
+    """Q(h_t, a_t): the candidate action enters only here, never a token."""
+
+    def __init__(self, env, d_model, hidden):
+        super().__init__()
+        self.fc1 = nn.Linear(d_model + np.prod(env.single_action_space.shape), hidden)
+        self.fc2 = nn.Linear(hidden, hidden)
+        self.fc3 = nn.Linear(hidden, 1)
+
+    def forward(self, h, a):
+        x = torch.cat([h, a], -1)
+        x = F.relu(self.fc1(x))
+        x = F.relu(self.fc2(x))
+        return self.fc3(x).squeeze(-1)
+
+
+class ActorCritic(nn.Module):
+    """The actor, the twin critics and their GTrXL backbone(s), wired by --sharing (RQ2)."""
+
+    def __init__(self, env, args):
+        super().__init__()
+        obs_dim = int(np.prod(env.single_observation_space.shape))
+        act_dim = int(np.prod(env.single_action_space.shape))
+        self.sharing = args.sharing
+        self.actor_backbone = GTrXL(obs_dim, act_dim, args)
+        # shared and frozen: one module under two names, so the target copy shares it too
+        self.critic_backbone = GTrXL(obs_dim, act_dim, args) if args.sharing == "separate" else self.actor_backbone
+        self.actor = Actor(env, args.d_model, args.head_hidden)
+        self.qf1 = QNetwork(env, args.d_model, args.head_hidden)
+        self.qf2 = QNetwork(env, args.d_model, args.head_hidden)
+
+    def act(self, window, read_step):
+        return self.actor(self.actor_backbone(window, read_step))[:, 0]
+
+    def critic_features(self, window, read_step):
+        h = self.critic_backbone(window, read_step)
+        return h.detach() if self.sharing == "frozen" else h  # frozen: critic gradients stop here
+
+    def actor_parameters(self):
+        return list(self.actor_backbone.parameters()) + list(self.actor.parameters())
+
+    def critic_parameters(self):
+        heads = list(self.qf1.parameters()) + list(self.qf2.parameters())
+        return heads if self.sharing == "frozen" else list(self.critic_backbone.parameters()) + heads
+
+
+class SequenceBatch(NamedTuple):
+    window: Window  # windows ending at o_t (every_token: windows starting anywhere in an episode)
+    next_window: Window  # the same windows one step later: they end at o_{t+1} or the final observation
+    read_step: Optional[torch.Tensor]  # (B,) the trained step of each window; None: every step (every_token)
+    actions: torch.Tensor  # (B, K, act_dim), K = 1 or M (every_token)
+    rewards: torch.Tensor  # (B, K)
+    terminations: torch.Tensor  # (B, K) 1.0 where the episode terminated (no bootstrap); truncation bootstraps
+    loss_mask: torch.Tensor  # (B, K) 1.0 where a loss is taken
+
+
+class SequenceReplayBuffer:
+    """Each env's stream stored once, in order; windows are gathered by index at sample time (RQ3).
+
+    Per step n of each env: o_n, a_n, r_n (the reward of a_n), terminated, truncated, and the step's index
+    within its episode; where an episode ended, its final observation is kept aside (one per episode).
+    The slot at the write head holds the pending observation, the one the agent is about to act on, so
+    acting reads its context with the same code that builds training windows.
+    """
+
+    def __init__(self, buffer_size, num_envs, obs_dim, act_dim, context_len, slicing, masking, device, seed=0):
+        self.capacity = buffer_size // num_envs  # steps per env
+        self.num_envs, self.context_len, self.slicing, self.masking = num_envs, context_len, slicing, masking
+        self.device = device
+        L, E = self.capacity, num_envs
+        self.obs = np.zeros((L, E, obs_dim), dtype=np.float32)
+        self.actions = np.zeros((L, E, act_dim), dtype=np.float32)
+        self.rewards = np.zeros((L, E), dtype=np.float32)
+        self.terminations = np.zeros((L, E), dtype=bool)
+        self.truncations = np.zeros((L, E), dtype=bool)
+        self.episode_step = np.zeros((L, E), dtype=np.int32)  # 0 at an episode's first step
+        self.final_obs = {}  # (slot, env) -> final observation of the episode that ended at that step
+        self.t = 0  # completed steps per env; step t is the pending one
+        self.pending_episode_step = np.zeros(E, dtype=np.int32)
+        self.rng = np.random.default_rng(seed)
+
+    def observe(self, obs):
+        """Write the observations the envs are about to act on (step t) into the head slot."""
+        slot = self.t % self.capacity
+        self.obs[slot] = obs
+        self.episode_step[slot] = self.pending_episode_step
+        for env in range(self.num_envs):
+            self.final_obs.pop((slot, env), None)
+
+    def add(self, actions, rewards, terminations, truncations, final_obs):
+        """Complete step t; final_obs[env] is read only where that env's episode ended."""
+        slot = self.t % self.capacity
+        self.actions[slot] = actions
+        self.rewards[slot] = rewards
+        self.terminations[slot] = terminations
+        self.truncations[slot] = truncations
+        done = np.logical_or(terminations, truncations)
+        for env in np.flatnonzero(done):
+            self.final_obs[(slot, env)] = np.array(final_obs[env], dtype=np.float32)
+        self.pending_episode_step = np.where(done, 0, self.episode_step[slot] + 1).astype(np.int32)
+        self.t += 1
+
+    def end_episodes(self):
+        """End every env's episode at the last complete step, as truncated, with the pending observation as its
+        final one: for a resumed run, whose envs start new episodes outside the stored stream."""
+        last, head = (self.t - 1) % self.capacity, self.t % self.capacity
+        for env in range(self.num_envs):
+            if self.t > 0 and not (self.terminations[last, env] or self.truncations[last, env]):
+                self.truncations[last, env] = True
+                self.final_obs[(last, env)] = self.obs[head, env].copy()
+        self.pending_episode_step[:] = 0
+
+    def oldest(self):
+        """The first step still stored (the head slot overwrote the one before it)."""
+        return max(0, self.t - self.capacity + 1)
+
+    def bytes_per_transition(self):
+        arrays = (self.obs, self.actions, self.rewards, self.terminations, self.truncations, self.episode_step)
+        row = sum(a.nbytes for a in arrays) / (self.capacity * self.num_envs)
+        finals = sum(v.nbytes for v in self.final_obs.values())
+        stored = max(1, (self.t - self.oldest()) * self.num_envs)
+        return row + finals / stored
+
+    def _tokens(self, n, env, episode_start, shifted):
+        """Tokens of stream steps n (B, W) of env (B, 1) for a window of the episode that began at episode_start.
+
+        shifted: a next-step window, where the step after the episode's last one is its final observation.
+        """
+        L = self.capacity
+        stored = (n >= 0) & (n <= self.t)
+        slot, prev_slot = n % L, (n - 1) % L
+        obs = np.where(stored[..., None], self.obs[slot, env], 0.0)
+        prev_done = self.terminations[prev_slot, env] | self.truncations[prev_slot, env]
+        prev_in_episode = (n - 1 >= 0) & (n - 1 < self.t) & (n - 1 - self.episode_step[prev_slot, env] == episode_start)
+        is_final = shifted & prev_done & prev_in_episode
+        for b, w in zip(*np.nonzero(is_final)):
+            obs[b, w] = self.final_obs[(slot[b, w] - 1) % L, env[b, 0]]
+        has_prev = is_final | (stored & (self.episode_step[slot, env] > 0))  # a_{n-1}, r_n exist in n's episode
+        prev_actions = np.where(has_prev[..., None], self.actions[prev_slot, env], 0.0)
+        prev_rewards = np.where(has_prev, self.rewards[prev_slot, env], 0.0)
+        earlier = n < episode_start  # tokens of earlier episodes (cross-episode slicing only)
+        if self.masking != "none":
+            fill = 0.0 if self.masking == "zeros" else self.obs[episode_start % L, env]  # first_obs
+            obs = np.where(earlier[..., None], fill, obs)
+            prev_actions = np.where(earlier[..., None], 0.0, prev_actions)
+            prev_rewards = np.where(earlier, 0.0, prev_rewards)
+        return Window(*(torch.as_tensor(x, dtype=torch.float32, device=self.device) for x in (obs, prev_actions, prev_rewards)))
+
+    def _starts(self, steps, env):
+        """First step of the window that trains (or acts at) each step, and the position of that step in it."""
+        episode_start = steps - self.episode_step[steps % self.capacity, env]
+        if self.slicing == "cross_episode":
+            first = steps - self.context_len + 1
+        else:  # within the episode: the policy acts on the steps seen so far
+            first = np.maximum(episode_start, steps - self.context_len + 1)
+        return first, episode_start
+
+    def acting_window(self):
+        """The context of the pending step of every env, and the position to read: the same rule as training."""
+        steps = np.full((self.num_envs, 1), self.t)
+        env = np.arange(self.num_envs)[:, None]
+        first, episode_start = self._starts(steps, env)
+        n = first + np.arange(self.context_len)
+        read_step = torch.as_tensor((steps - first)[:, 0], device=self.device)
+        return self._tokens(n, env, episode_start, shifted=False), read_step
+
+    def gather(self, steps, env):
+        """The training batch of steps (B,) of envs (B,): windows, next-step windows, targets and loss mask."""
+        steps, env = steps[:, None], env[:, None]
+        M, L = self.context_len, self.capacity
+        if self.slicing == "every_token":
+            first = steps
+            episode_start = steps - self.episode_step[steps % L, env]
+            n = first + np.arange(M)
+            trained = n  # a loss at every position of the episode, none past its end
+            in_episode = (n < self.t) & (n - self.episode_step[n % L, env] == episode_start)
+            read_step = None
+        else:
+            first, episode_start = self._starts(steps, env)
+            n = first + np.arange(M)
+            trained = steps
+            in_episode = np.ones_like(steps, dtype=bool)
+            read_step = torch.as_tensor((steps - first)[:, 0], device=self.device)
+        slot = trained % L
+
+        def tensor(x):  # zero where no loss is taken, so a batch never holds stale ring slots
+            return torch.as_tensor(np.where(in_episode.reshape(x.shape[:2] + (1,) * (x.ndim - 2)), x, 0),
+                                   dtype=torch.float32, device=self.device)
+
+        return SequenceBatch(
+            window=self._tokens(n, env, episode_start, shifted=False),
+            next_window=self._tokens(n + 1, env, episode_start, shifted=True),
+            read_step=read_step,
+            actions=tensor(self.actions[slot, env]),
+            rewards=tensor(self.rewards[slot, env]),
+            terminations=tensor(self.terminations[slot, env]),
+            loss_mask=tensor(in_episode),
+        )
+
+    def sample(self, batch_size):
+        """Uniform over stored steps that the slicing trains; within_episode rejects steps with a short history."""
+        lo, hi = self.oldest(), self.t  # steps lo..t-1 are complete, step t is the pending observation
+        if self.t >= self.capacity and self.slicing != "every_token":
+            lo += self.context_len - 1  # their windows must not reach overwritten steps
+        steps = np.empty(0, dtype=np.int64)
+        env = np.empty(0, dtype=np.int64)
+        for _ in range(1000):
+            s, e = self.rng.integers(lo, hi, size=batch_size), self.rng.integers(self.num_envs, size=batch_size)
+            if self.slicing == "within_episode":
+                keep = self.episode_step[s % self.capacity, e] >= self.context_len - 1
+                s, e = s[keep], e[keep]
+            steps, env = np.concatenate([steps, s]), np.concatenate([env, e])
+            if len(steps) >= batch_size:
+                return self.gather(steps[:batch_size], env[:batch_size])
+        raise RuntimeError(
+            f"within_episode slicing found no step with {self.context_len - 1} earlier steps in its episode: "
+            "episodes are shorter than --context-len; use a shorter context or cross_episode slicing"
+        )
+
+    def state_dict(self):
+        keys = sorted(self.final_obs)
+        return {
+            "obs": torch.from_numpy(self.obs),
+            "actions": torch.from_numpy(self.actions),
+            "rewards": torch.from_numpy(self.rewards),
+            "terminations": torch.from_numpy(self.terminations),
+            "truncations": torch.from_numpy(self.truncations),
+            "episode_step": torch.from_numpy(self.episode_step),
+            "final_keys": torch.tensor(keys, dtype=torch.int64).reshape(-1, 2),
+            "final_obs": torch.from_numpy(np.stack([self.final_obs[k] for k in keys]) if keys else self.obs[:0, 0]),
+            "t": self.t,
+            "pending_episode_step": torch.from_numpy(self.pending_episode_step),
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, state):
+        for name in ("obs", "actions", "rewards", "terminations", "truncations", "episode_step", "pending_episode_step"):
+            getattr(self, name)[...] = state[name].numpy()
+        keys = [tuple(k) for k in state["final_keys"].tolist()]
+        self.final_obs = {k: v for k, v in zip(keys, state["final_obs"].numpy())}
+        self.t = state["t"]
+        self.rng.bit_generator.state = state["rng"]
+
+
+def grad_norm(parameters):
+    grads = [p.grad.norm() for p in parameters if p.grad is not None]
+    return torch.linalg.vector_norm(torch.stack(grads)) if grads else torch.zeros(())
+
+
+def update_critic(agent, target, q_optimizer, batch, args, action_low, action_high):
+    """One TD3 critic step on a batch; returns what is logged (RQ2: the critic's gradient norms)."""
+    with torch.no_grad():
+        h_next_actor = target.actor_backbone(batch.next_window, batch.read_step)
+        h_next_critic = h_next_actor if args.sharing != "separate" else target.critic_backbone(batch.next_window, batch.read_step)
+        clipped_noise = (torch.randn_like(batch.actions) * args.policy_noise).clamp(
+            -args.noise_clip, args.noise_clip
+        ) * target.actor.action_scale
+        next_state_actions = (target.actor(h_next_actor) + clipped_noise).clamp(action_low, action_high)
+        qf1_next_target = target.qf1(h_next_critic, next_state_actions)
+        qf2_next_target = target.qf2(h_next_critic, next_state_actions)
+        min_qf_next_target = torch.min(qf1_next_target, qf2_next_target)
+        next_q_value = batch.rewards + (1 - batch.terminations) * args.gamma * min_qf_next_target
+
+    h = agent.critic_features(batch.window, batch.read_step)
+    qf1_a_values = agent.qf1(h, batch.actions)
+    qf2_a_values = agent.qf2(h, batch.actions)
+    denom = batch.loss_mask.sum().clamp(min=1.0)
+    qf1_loss = (((qf1_a_values - next_q_value) ** 2) * batch.loss_mask).sum() / denom
+    qf2_loss = (((qf2_a_values - next_q_value) ** 2) * batch.loss_mask).sum() / denom
+    qf_loss = qf1_loss + qf2_loss
+
+    # optimize the model; zero every grad so the norms below hold this loss's gradients only
+    agent.zero_grad(set_to_none=True)
+    qf_loss.backward()
+    stats = {
+        "grad_norm/critic_backbone": grad_norm(agent.critic_backbone.parameters()),
+        "grad_norm/critic": grad_norm(list(agent.qf1.parameters()) + list(agent.qf2.parameters())),
+    }
+    q_optimizer.step()
+    qf1_values = (qf1_a_values * batch.loss_mask).sum() / denom
+    qf2_values = (qf2_a_values * batch.loss_mask).sum() / denom
+    stats.update({"losses/qf1_values": qf1_values, "losses/qf2_values": qf2_values, "losses/qf1_loss": qf1_loss,
+                  "losses/qf2_loss": qf2_loss, "losses/qf_loss": qf_loss / 2.0})
+    return {k: v.detach() for k, v in stats.items()}
+
+
+def update_actor(agent, actor_optimizer, batch):
+    """One delayed policy step: maximise Q1(h, pi(h)); returns what is logged (RQ2: the actor's gradient norms)."""
+    h_actor = agent.actor_backbone(batch.window, batch.read_step)
+    if agent.sharing == "separate":
+        with torch.no_grad():  # the critic's backbone gets no update from the actor loss
+            h_critic = agent.critic_backbone(batch.window, batch.read_step)
+    else:
+        h_critic = h_actor.detach() if agent.sharing == "frozen" else h_actor
+    q = agent.qf1(h_critic, agent.actor(h_actor))
+    actor_loss = -(q * batch.loss_mask).sum() / batch.loss_mask.sum().clamp(min=1.0)
+    agent.zero_grad(set_to_none=True)
+    actor_loss.backward()
+    stats = {
+        "grad_norm/actor_backbone": grad_norm(agent.actor_backbone.parameters()),
+        "grad_norm/actor": grad_norm(agent.actor.parameters()),
+    }
+    actor_optimizer.step()
+    stats["losses/actor_loss"] = actor_loss
+    return {k: v.detach() for k, v in stats.items()}
+
+
+def evaluate(agent, envs, args, device, seed):
+    """Deterministic policy on args.eval_episodes episodes of a fresh stream; returns, lengths, early rewards."""
+    obs_dim = int(np.prod(envs.single_observation_space.shape))
+    act_dim = int(np.prod(envs.single_action_space.shape))
+    context = SequenceReplayBuffer(
+        (args.context_len + args.mem_len + 1) * envs.num_envs, envs.num_envs, obs_dim, act_dim,
+        args.context_len + args.mem_len, args.slicing, args.masking, device,
+    )
+    returns, lengths, early = [], [], []
+    rewards_so_far = [[] for _ in range(envs.num_envs)]
+    obs, _ = envs.reset(seed=seed)
+    context.observe(obs)
+    was_training = agent.training
+    agent.eval()
+    while len(returns) < args.eval_episodes:
+        window, read_step = context.acting_window()
+        with torch.no_grad():
+            actions = agent.act(window, read_step).cpu().numpy()
+        next_obs, rewards, terminations, truncations, infos = envs.step(actions)
+        context.add(actions, rewards, terminations, truncations, infos.get("final_obs"))
+        context.observe(next_obs)
+        for env in range(envs.num_envs):
+            rewards_so_far[env].append(float(rewards[env]))
+            if terminations[env] or truncations[env]:
+                ep = rewards_so_far[env]
+                returns.append(sum(ep))
+                lengths.append(len(ep))
+                early.append(ep[: args.early_steps] + [np.nan] * (args.early_steps - len(ep[: args.early_steps])))
+                rewards_so_far[env] = []
+    agent.train(was_training)
+    n = args.eval_episodes
+    return np.array(returns[:n]), np.array(lengths[:n]), np.array(early[:n]).reshape(n, args.early_steps)
+
+
+def save_checkpoint(path, agent, target, actor_optimizer, q_optimizer, args, run_name, global_step, rb=None):
+    torch.save(
+        {
+            "args": asdict(args),
+            "run_name": run_name,
+            "global_step": global_step,
+            "agent": agent.state_dict(),
+            "target": target.state_dict(),
+            "actor_optimizer": actor_optimizer.state_dict(),
+            "q_optimizer": q_optimizer.state_dict(),
+            "torch_rng": torch.get_rng_state(),
+            "buffer": rb.state_dict() if rb is not None else None,
+        },
+        path,
+    )
+
+
+def load_checkpoint(path):
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+if __name__ == "__main__":
+    args = tyro.cli(Args)
+    cli_args = args
+    try:
+        check_args(args)
+        checkpoint = load_checkpoint(args.resume or args.eval_checkpoint) if (args.resume or args.eval_checkpoint) else None
+        if checkpoint is not None:  # the checkpoint's own arguments, so the networks match
+            args = replace(Args(**checkpoint["args"]), resume=cli_args.resume, eval_checkpoint=cli_args.eval_checkpoint)
+            if args.eval_checkpoint:
+                args = replace(args, eval_episodes=cli_args.eval_episodes, capture_video=cli_args.capture_video, cuda=cli_args.cuda)
+        check_env(args.env_id)
+    except ValueError as e:
+        raise SystemExit(f"{os.path.basename(__file__)}: error: {e}")
+    run_name = checkpoint["run_name"] if args.resume else f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+
+    # TRY NOT TO MODIFY: seeding
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+
+    # env setup
+    envs = gym.vector.SyncVectorEnv(
+        [make_env(args.env_id, args.seed + i, i, args.capture_video, run_name) for i in range(args.num_envs)],
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+    )
+    eval_envs = gym.vector.SyncVectorEnv(
+        [make_env(args.env_id, args.seed + 100_000, 0, args.capture_video and bool(args.eval_checkpoint), run_name)],
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+    )
+    action_low = torch.tensor(envs.single_action_space.low, dtype=torch.float32, device=device)
+    action_high = torch.tensor(envs.single_action_space.high, dtype=torch.float32, device=device)
+
+    agent = ActorCritic(envs, args).to(device)
+    target = copy.deepcopy(agent)
+    q_optimizer = optim.Adam(agent.critic_parameters(), lr=args.learning_rate)
+    actor_optimizer = optim.Adam(agent.actor_parameters(), lr=args.learning_rate)
+    if checkpoint is not None:
+        agent.load_state_dict(checkpoint["agent"])
+        target.load_state_dict(checkpoint["target"])
+
+    if args.eval_checkpoint:
+        returns, lengths, early = evaluate(agent, eval_envs, args, device, seed=args.seed + 100_000)
+        print(f"{args.eval_checkpoint}: eval/episodic_return {returns.mean():.2f} +- {returns.std():.2f} "
+              f"over {len(returns)} episodes (length {lengths.mean():.1f}); "
+              f"early rewards {np.round(np.nanmean(early, axis=0), 3).tolist()}")
+        raise SystemExit(0)
+
+    if args.track:
+        import wandb
+
+        wandb.init(
+            project=args.wandb_project_name,
+            entity=args.wandb_entity,
+            sync_tensorboard=True,
+            config=vars(args),
+            name=run_name,
+            monitor_gym=True,
+            save_code=True,
+            resume="allow" if args.resume else None,
+        )
+    writer = SummaryWriter(f"runs/{run_name}")
+    writer.add_text(
+        "hyperparameters",
+        "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{key}|{value}|" for key, value in vars(args).items()])),
+    )
+
+    obs_dim = int(np.prod(envs.single_observation_space.shape))
+    act_dim = int(np.prod(envs.single_action_space.shape))
+    rb = SequenceReplayBuffer(
+        args.buffer_size, args.num_envs, obs_dim, act_dim, args.context_len + args.mem_len, args.slicing, args.masking, device, args.seed
+    )
+    start_iteration, updates_start = 0, args.learning_starts
+    if checkpoint is not None:
+        actor_optimizer.load_state_dict(checkpoint["actor_optimizer"])
+        q_optimizer.load_state_dict(checkpoint["q_optimizer"])
+        torch.set_rng_state(checkpoint["torch_rng"])
+        if checkpoint["buffer"] is not None:
+            rb.load_state_dict(checkpoint["buffer"])
+            rb.end_episodes()
+        else:  # refill learning_starts steps, acting with the restored policy, before updating again
+            updates_start = checkpoint["global_step"] + args.learning_starts
+        start_iteration = checkpoint["global_step"] // args.num_envs
+        print(f"resumed {run_name} at step {checkpoint['global_step']} (replay buffer {'restored' if checkpoint['buffer'] is not None else 'empty'})")
+    print(f"replay buffer: {rb.bytes_per_transition():.0f} bytes per stored transition (each observation stored once)")
+
+    start_time = time.time()
+    last_progress, last_return = start_time, float("nan")
+    stats_sum, stats_count, n_updates, update_seconds, update_steps = {}, {}, 0, 0.0, 0
+
+    # TRY NOT TO MODIFY: start the game
+    obs, _ = envs.reset(seed=args.seed + start_iteration)  # a resumed run does not replay the first episodes
+    rb.observe(obs)
+    num_iterations = args.total_timesteps // args.num_envs
+    for iteration in range(start_iteration, num_iterations):
+        global_step = (iteration + 1) * args.num_envs
+        # ALGO LOGIC: put action logic here
+        if global_step <= args.learning_starts:
+            actions = np.array([envs.single_action_space.sample() for _ in range(envs.num_envs)])
+        else:
+            with torch.no_grad():
+                actions = agent.act(*rb.acting_window())
+                actions += torch.randn_like(actions) * agent.actor.action_scale * args.exploration_noise  # per env
+                actions = actions.cpu().numpy().clip(envs.single_action_space.low, envs.single_action_space.high)
+
+        # TRY NOT TO MODIFY: execute the game and log data.
+        next_obs, rewards, terminations, truncations, infos = envs.step(actions)
+
+        # TRY NOT TO MODIFY: record rewards for plotting purposes
+        if "final_info" in infos:
+            for i in np.flatnonzero(infos["final_info"]["_episode"]):
+                last_return = float(infos["final_info"]["episode"]["r"][i])
+                writer.add_scalar("charts/episodic_return", last_return, global_step)
+                writer.add_scalar("charts/episodic_length", infos["final_info"]["episode"]["l"][i], global_step)
+
+        # TRY NOT TO MODIFY: save data to reply buffer; the final observation of an ended episode goes with it
+        rb.add(actions, rewards, terminations, truncations, infos.get("final_obs"))
+        obs = next_obs
+        rb.observe(obs)
+
+        # ALGO LOGIC: training.
+        if global_step > updates_start:
+            update_start = time.time()
+            data = rb.sample(args.batch_size)
+            stats = update_critic(agent, target, q_optimizer, data, args, action_low, action_high)
+            if iteration % args.policy_frequency == 0:
+                stats.update(update_actor(agent, actor_optimizer, data))
+                # update the target networks (backbones included)
+                with torch.no_grad():
+                    for param, target_param in zip(agent.parameters(), target.parameters()):
+                        target_param.data.mul_(1 - args.tau).add_(args.tau * param.data)
+            update_seconds += time.time() - update_start
+            update_steps += args.num_envs
+            for k, v in stats.items():  # averaged over the updates of the log window that computed them
+                stats_sum[k] = stats_sum.get(k, 0.0) + v
+                stats_count[k] = stats_count.get(k, 0) + 1
+            n_updates += 1
+
+            if n_updates == args.log_freq:
+                for k, v in stats_sum.items():
+                    writer.add_scalar(k, (v / stats_count[k]).item(), global_step)
+                sps = int((iteration + 1 - start_iteration) * args.num_envs / (time.time() - start_time))
+                writer.add_scalar("charts/SPS", sps, global_step)
+                writer.add_scalar("charts/update_time", update_seconds / update_steps, global_step)
+                stats_sum, stats_count, n_updates, update_seconds, update_steps = {}, {}, 0, 0.0, 0
+
+        if time.time() - last_progress > PROGRESS_SECONDS or iteration == num_iterations - 1:
+            last_progress = time.time()
+            sps = (iteration + 1 - start_iteration) * args.num_envs / (time.time() - start_time)
+            eta = (num_iterations - iteration - 1) * args.num_envs / max(sps, 1e-9)
+            print(f"step {global_step}/{args.total_timesteps} | SPS {sps:.0f} | ETA {eta / 60:.1f} min | last return {last_return:.1f}")
+
+        if (args.eval_freq > 0 and global_step % args.eval_freq < args.num_envs) or iteration == num_iterations - 1:
+            returns, lengths, early = evaluate(agent, eval_envs, args, device, seed=args.seed + 100_000)
+            writer.add_scalar("eval/episodic_return", returns.mean(), global_step)
+            writer.add_scalar("eval/episodic_length", lengths.mean(), global_step)
+            for k, r in enumerate(np.nanmean(early, axis=0) if len(early[0]) else []):
+                writer.add_scalar(f"eval/early_reward_{k:02d}", r, global_step)
+            print(f"eval at step {global_step}: eval/episodic_return {returns.mean():.2f} +- {returns.std():.2f}")
+
+        if args.save_model and global_step % args.checkpoint_freq < args.num_envs:
+            save_checkpoint(f"runs/{run_name}/checkpoint.pt", agent, target, actor_optimizer, q_optimizer, args,
+                            run_name, global_step, rb if args.save_buffer else None)
+
+    if args.save_model:
+        model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
+        save_checkpoint(model_path, agent, target, actor_optimizer, q_optimizer, args, run_name,
+                        num_iterations * args.num_envs, rb if args.save_buffer else None)
+        print(f"model saved to {model_path}")
+
+    envs.close()
+    eval_envs.close()
+    writer.close()
