@@ -1,10 +1,14 @@
-"""Benchmark (not a test): td3_gpt_pomdp.py on Pendulum-P-v1 (velocity hidden).
+"""Benchmark (not a test): the memory-comparison agents on Pendulum-P-v1 (velocity hidden).
 
-Runs each config x seed one at a time as a subprocess (cwd = --work), skipping runs whose
-event file already reaches the final step, then writes a markdown report, a plot and the raw
-curves into --out.
+td3_gpt_pomdp.py (EmbedConcat context 10, ObsOnly context 1) beside td3_mlp, td3_lstm, td3_gtrxl and
+ppo_gru, all at the same env-step budget, seeds and evaluation schedule (every 1000 steps, 10 episodes).
+Runs each config x seed one at a time as a subprocess (cwd = --work), skipping runs whose event file
+already reaches the run's final step, then writes a markdown report, a plot (mean +- s.e. over seeds)
+and the raw curves into --out. The report covers every config of CONFIGS; one with no finished run in
+--work is listed as "not run".
 
-    bench/pendulum_pomdp.sh                      # full sweep: 2 configs x 3 seeds x 15k steps
+    bench/pendulum_pomdp.sh                      # full sweep: 6 configs x 3 seeds x 15k steps (finished runs skipped)
+    bench/pendulum_pomdp.sh --configs td3_lstm_ctx10 td3_gtrxl_ctx10   # only these configs
     bench/pendulum_pomdp.sh --report-only        # rebuild the report from existing logs
 """
 
@@ -21,24 +25,50 @@ import sys
 
 BENCH = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(BENCH)
-SCRIPT = os.path.join(REPO, "td3_gpt_pomdp.py")
 ENV_ID = "Pendulum-P-v1"
 TARGET = -250.0  # embed_concat_ctx10 must reach >= this on every seed
 OBS_ONLY_CEIL = -600.0  # obs_only_ctx1 should stay <= this (it cannot infer the velocity)
 
+EVAL = ["--eval-freq", "1000", "--eval-episodes", "10"]
+# the flags every td3_gpt_pomdp.py run had before the other agents joined (kept so its logs and commands stay the same)
+COMMON = ["--d-model", "64", "--d-ff", "128"] + EVAL
+PPO_ROLLOUT = ["--num-envs", "1", "--num-steps", "500", "--bptt-len", "50", "--num-minibatches", "4"]
+
+# name -> the agent script (relative to the repo), its flags (after --env-id --seed --exp-name --total-timesteps
+# [--learning-starts]), whether it is off-policy (takes --learning-starts) and, for PPO, its rollout size.
 CONFIGS = {
-    "embed_concat_ctx10": ["--conditioning", "embed_concat", "--context-len", "10"],
-    "obs_only_ctx1": ["--conditioning", "obs_only", "--context-len", "1"],
+    "embed_concat_ctx10": dict(script="td3_gpt_pomdp.py", off_policy=True,
+                               flags=COMMON + ["--conditioning", "embed_concat", "--context-len", "10"]),
+    "obs_only_ctx1": dict(script="td3_gpt_pomdp.py", off_policy=True,
+                          flags=COMMON + ["--conditioning", "obs_only", "--context-len", "1"]),
+    "td3_mlp": dict(script="baselines/td3_mlp.py", off_policy=True, flags=EVAL),  # 2x256, one step of context
+    "td3_lstm_ctx10": dict(script="baselines/td3_lstm.py", off_policy=True,
+                           flags=EVAL + ["--conditioning", "embed_concat", "--context-len", "10", "--lstm-hidden", "64"]),
+    "td3_gtrxl_ctx10": dict(script="baselines/td3_gtrxl.py", off_policy=True,
+                            flags=EVAL + ["--conditioning", "embed_concat", "--context-len", "10", "--mem-len", "10",
+                                          "--d-model", "64", "--d-ff", "128"]),
+    # 500-step rollouts: 30 updates in 15k steps, an eval after every second one (at each multiple of 1000)
+    "ppo_gru": dict(script="baselines/ppo_gru.py", off_policy=False, batch=500,
+                    flags=EVAL + PPO_ROLLOUT + ["--gru-hidden", "64"]),
 }
-COMMON = ["--d-model", "64", "--d-ff", "128", "--eval-freq", "1000", "--eval-episodes", "10"]
+TARGETS = {  # config -> (description, test of one seed's final eval return)
+    "embed_concat_ctx10": (f"embed_concat ctx10 >= {TARGET:g}", lambda f: f >= TARGET),
+    "obs_only_ctx1": (f"obs_only ctx1 <= {OBS_ONLY_CEIL:g}", lambda f: f <= OBS_ONLY_CEIL),
+}
+NOTES = {
+    "td3_mlp": "no memory: sees the current (position-only) observation",
+    "ppo_gru": "on-policy, one update per 500-step rollout (30 in 15k steps): not expected to learn Pendulum at this budget",
+}
 
 
 def parse():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
-    p.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
+    p.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS),
+                   help="the configs to run (default: all); the report always covers every config")
     p.add_argument("--steps", type=int, default=15000, help="--total-timesteps of each run")
-    p.add_argument("--learning-starts", type=int, default=None, help="default: min(1000, steps // 3)")
+    p.add_argument("--learning-starts", type=int, default=None,
+                   help="of the off-policy agents; default: min(1000, steps // 3)")
     p.add_argument("--threads", type=int, default=1, help="OMP_NUM_THREADS of each run")
     p.add_argument("--report-only", action="store_true", help="skip running, rebuild the report from existing logs")
     p.add_argument("--work", default=os.path.join(BENCH, "work"), help="cwd of the runs (runs/ and logs/ go here)")
@@ -46,7 +76,17 @@ def parse():
     args = p.parse_args()
     if args.learning_starts is None:
         args.learning_starts = min(1000, args.steps // 3)
+    for config in args.configs:
+        batch = CONFIGS[config].get("batch", 1)
+        if args.steps < batch:
+            p.error(f"--steps {args.steps} is less than one rollout of {config} ({batch} steps)")
     return args
+
+
+def final_step(config, steps):
+    """The step of a finished run's last eval: PPO runs whole rollouts only (total_timesteps // batch of them)."""
+    batch = CONFIGS[config].get("batch", 1)
+    return steps // batch * batch
 
 
 def load_scalars(run_dir):
@@ -59,19 +99,28 @@ def load_scalars(run_dir):
 
 
 def find_run(work, config, seed, steps):
-    """The newest run dir of (config, seed) whose eval curve ends exactly at `steps`, else None."""
+    """The newest run dir of (config, seed) whose eval curve ends exactly at the final step of `steps`, else None."""
+    last = final_step(config, steps)
     dirs = glob.glob(os.path.join(work, "runs", f"{ENV_ID}__{config}__{seed}__*"))
     for d in sorted(dirs, key=lambda d: int(d.rsplit("__", 1)[1]), reverse=True):
         evals = load_scalars(d).get("eval/episodic_return", [])
-        if evals and evals[-1][0] == steps:
+        if evals and evals[-1][0] == last:
             return d
     return None
 
 
+def command_of(args, config, seed):
+    c = CONFIGS[config]
+    cmd = [sys.executable, os.path.join(REPO, c["script"]), "--env-id", ENV_ID, "--seed", str(seed),
+           "--exp-name", config, "--total-timesteps", str(args.steps)]
+    if c["off_policy"]:
+        cmd += ["--learning-starts", str(args.learning_starts)]
+    return cmd + c["flags"]
+
+
 def run_one(args, config, seed):
-    cmd = [sys.executable, SCRIPT, "--env-id", ENV_ID, "--seed", str(seed), "--exp-name", config,
-           "--total-timesteps", str(args.steps), "--learning-starts", str(args.learning_starts)]
-    cmd += COMMON + CONFIGS[config]
+    """Run one (config, seed) to the end; True if it exited 0."""
+    cmd = command_of(args, config, seed)
     env = dict(os.environ, OMP_NUM_THREADS=str(args.threads))
     log = os.path.join(args.work, "logs", f"{config}__{seed}__{args.steps}.log")
     print(f"[run] {config} seed {seed}: {shlex.join(cmd)}\n      log: {log}", flush=True)
@@ -79,6 +128,7 @@ def run_one(args, config, seed):
         rc = subprocess.call(cmd, cwd=args.work, env=env, stdout=f, stderr=subprocess.STDOUT)
     if rc != 0:
         print(f"[run] {config} seed {seed} FAILED (exit {rc}), see {log}", flush=True)
+    return rc == 0
 
 
 def mean_se(xs):
@@ -88,73 +138,108 @@ def mean_se(xs):
     return m, se
 
 
+def fmt(m, se):
+    return f"{m:.1f} +- {se:.1f}" if not math.isnan(se) else f"{m:.1f}"
+
+
+def mean(xs):
+    return sum(xs) / len(xs) if xs else float("nan")
+
+
 def main():
     args = parse()
     command = shlex.join([sys.executable, os.path.abspath(sys.argv[0])] + sys.argv[1:])
     os.makedirs(os.path.join(args.work, "logs"), exist_ok=True)
     os.makedirs(args.out, exist_ok=True)
 
+    failed = []
     if not args.report_only:
         for config in args.configs:
             for seed in args.seeds:
                 done = find_run(args.work, config, seed, args.steps)
                 if done:
-                    print(f"[skip] {config} seed {seed}: {done} already reaches step {args.steps}", flush=True)
-                else:
-                    run_one(args, config, seed)
+                    print(f"[skip] {config} seed {seed}: {done} already reaches step "
+                          f"{final_step(config, args.steps)}", flush=True)
+                elif not run_one(args, config, seed):
+                    failed.append(f"{config} seed {seed}")
 
-    # collect
+    # collect every config's finished runs
     raw = {}
-    for config in args.configs:
+    for config in CONFIGS:
         raw[config] = {}
         for seed in args.seeds:
             d = find_run(args.work, config, seed, args.steps)
             if d is None:
-                print(f"[report] {config} seed {seed}: no run reaching step {args.steps}, left out")
+                print(f"[report] {config} seed {seed}: no run reaching step {final_step(config, args.steps)}, left out")
                 continue
             s = load_scalars(d)
+            evals = s.get("eval/episodic_return", [])
+            ut, sps = s.get("charts/update_time", []), s.get("charts/SPS", [])
             raw[config][seed] = {
-                "run_dir": d,
-                "eval": s.get("eval/episodic_return", []),
-                "update_time": s.get("charts/update_time", []),
-                "sps": s.get("charts/SPS", []),
+                "run_dir": d, "eval": evals, "update_time": ut, "sps": sps,
+                "final": evals[-1][1], "best": max(v for _, v in evals),
+                "mean_update_time": mean([v for _, v in ut]), "mean_sps": mean([v for _, v in sps]),
             }
 
     import torch
 
-    now = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
-    lines = [f"# td3_gpt_pomdp.py on {ENV_ID}, {args.steps} steps", "",
-             f"Common flags: `{' '.join(COMMON)} --total-timesteps {args.steps} --learning-starts {args.learning_starts}`", ""]
-    passes = {}
-    for config in args.configs:
-        runs = raw[config]
-        lines += [f"## {config} (`{' '.join(CONFIGS[config])}`)", "",
-                  "| seed | final eval return | best eval return | update_time (s/step) | SPS |",
-                  "|---|---|---|---|---|"]
-        finals = []
-        for seed, r in runs.items():
-            final = r["eval"][-1][1]
-            best = max(v for _, v in r["eval"])
-            ut = sum(v for _, v in r["update_time"]) / len(r["update_time"]) if r["update_time"] else float("nan")
-            sps = sum(v for _, v in r["sps"]) / len(r["sps"]) if r["sps"] else float("nan")
-            finals.append(final)
-            r.update(final=final, best=best, mean_update_time=ut, mean_sps=sps)
-            lines.append(f"| {seed} | {final:.1f} | {best:.1f} | {ut:.4f} | {sps:.1f} |")
-        if finals:
+    summary = {}
+    for config, runs in raw.items():
+        finals = [r["final"] for r in runs.values()]
+        n = len(finals)
+        status = "not run" if n == 0 else ("complete" if n == len(args.seeds) else f"{n}/{len(args.seeds)} seeds")
+        s = {"script": CONFIGS[config]["script"], "flags": CONFIGS[config]["flags"], "status": status, "seeds": list(runs)}
+        if n:
             m, se = mean_se(finals)
-            lines += ["", f"Final eval return over {len(finals)} seed(s): **{m:.1f} +- {se:.1f}** (mean +- s.e.)"]
-        complete = len(finals) == len(args.seeds)
-        if config == "embed_concat_ctx10":
-            ok = complete and all(f >= TARGET for f in finals)
-            passes[config] = f"embed_concat ctx10 >= {TARGET:g} on every seed at {args.steps}: {'PASS' if ok else 'FAIL'}"
+            bm, bse = mean_se([r["best"] for r in runs.values()])
+            s.update(final_mean=m, final_se=se, best_mean=bm, best_se=bse,
+                     mean_update_time=mean([r["mean_update_time"] for r in runs.values()]),
+                     mean_sps=mean([r["mean_sps"] for r in runs.values()]))
+        if config in TARGETS:
+            desc, test = TARGETS[config]
+            ok = n == len(args.seeds) and all(test(f) for f in finals)
+            s["target"] = f"{desc} on every seed at {args.steps}: {'PASS' if ok else 'FAIL'}"
+            if n < len(args.seeds):
+                s["target"] += f" (only {n}/{len(args.seeds)} seeds)"
+        summary[config] = s
+
+    now = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+    lines = [f"# Memory agents on {ENV_ID}, {args.steps} steps", "",
+             f"Every run: `--env-id {ENV_ID} --seed S --exp-name CONFIG --total-timesteps {args.steps}` "
+             f"(+ `--learning-starts {args.learning_starts}` for the off-policy agents) and the config's flags below; "
+             f"seeds {' '.join(map(str, args.seeds))}; OMP_NUM_THREADS={args.threads}.", "",
+             "## Summary", "",
+             "| config | agent | final eval return | best eval return | update_time (s/step) | SPS | seeds |",
+             "|---|---|---|---|---|---|---|"]
+    for config, s in summary.items():
+        if s["status"] == "not run":
+            lines.append(f"| {config} | `{s['script']}` | not run | | | | 0 |")
         else:
-            ok = complete and all(f <= OBS_ONLY_CEIL for f in finals)
-            passes[config] = f"obs_only ctx1 <= {OBS_ONLY_CEIL:g} on every seed at {args.steps}: {'PASS' if ok else 'FAIL'}"
-        if not complete:
-            passes[config] += f" (only {len(finals)}/{len(args.seeds)} seeds)"
-        lines.append("")
-    lines += ["## Target", ""] + [f"- {v}" for v in passes.values()]
-    lines += ["", "## Provenance", "", f"- command: `{command}`",
+            lines.append(f"| {config} | `{s['script']}` | {fmt(s['final_mean'], s['final_se'])} | "
+                         f"{fmt(s['best_mean'], s['best_se'])} | {s['mean_update_time']:.4f} | {s['mean_sps']:.1f} | "
+                         f"{len(s['seeds'])} |")
+    lines += ["", "Returns: mean +- s.e. over seeds of each seed's final (and best) eval return "
+              "(10 episodes every 1000 steps). update_time: seconds of update per update step for TD3 "
+              "(one per env step after learning starts), per env step of the rollout for PPO.", ""]
+    for config, runs in raw.items():
+        c = CONFIGS[config]
+        lines += [f"## {config} (`{c['script']} {' '.join(c['flags'])}`)", ""]
+        if config in NOTES:
+            lines += [NOTES[config] + ".", ""]
+        if not runs:
+            lines += [f"not run (no run in {os.path.join(args.work, 'runs')} reaches step "
+                      f"{final_step(config, args.steps)})", ""]
+            continue
+        lines += ["| seed | final eval return | best eval return | update_time (s/step) | SPS |",
+                  "|---|---|---|---|---|"]
+        for seed, r in runs.items():
+            lines.append(f"| {seed} | {r['final']:.1f} | {r['best']:.1f} | {r['mean_update_time']:.4f} | {r['mean_sps']:.1f} |")
+        s = summary[config]
+        lines += ["", f"Final eval return over {len(runs)} seed(s): **{fmt(s['final_mean'], s['final_se'])}** "
+                  "(mean +- s.e.)", ""]
+    lines += ["## Target", ""] + [f"- {s['target']}" for s in summary.values() if "target" in s]
+    lines += ["- the other configs have no target: they are reported for comparison", ""]
+    lines += ["## Provenance", "", f"- command: `{command}`",
               f"- machine: {platform.platform()}, {os.cpu_count()} CPUs, torch {torch.__version__}, "
               f"OMP_NUM_THREADS={args.threads}", f"- date: {now}", ""]
     md = os.path.join(args.out, "pendulum_pomdp.md")
@@ -162,7 +247,8 @@ def main():
         f.write("\n".join(lines))
 
     with open(os.path.join(args.out, "pendulum_pomdp.json"), "w") as f:
-        json.dump({"env_id": ENV_ID, "steps": args.steps, "command": command, "date": now,
+        json.dump({"env_id": ENV_ID, "steps": args.steps, "seeds": args.seeds, "learning_starts": args.learning_starts,
+                   "command": command, "date": now, "summary": summary,
                    "configs": {c: {str(s): r for s, r in runs.items()} for c, runs in raw.items()}}, f, indent=1)
 
     import matplotlib
@@ -170,28 +256,37 @@ def main():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for config, runs in raw.items():
+    fig, ax = plt.subplots(figsize=(8, 5))
+    colors = plt.get_cmap("tab10").colors
+    for i, (config, runs) in enumerate(raw.items()):
         if not runs:
             continue
         steps = sorted(set.intersection(*[{s for s, _ in r["eval"]} for r in runs.values()]))
         curves = [dict(r["eval"]) for r in runs.values()]
         stats = [mean_se([c[s] for c in curves]) for s in steps]
-        mean = [m for m, _ in stats]
+        mu = [m for m, _ in stats]
         se = [0.0 if math.isnan(e) else e for _, e in stats]
-        ax.plot(steps, mean, label=f"{config} ({len(runs)} seeds)")
-        ax.fill_between(steps, [m - e for m, e in zip(mean, se)], [m + e for m, e in zip(mean, se)], alpha=0.25)
-    ax.axhline(TARGET, ls="--", color="k", lw=1, label=f"target {TARGET:g}")
+        color = colors[i % len(colors)]
+        ax.plot(steps, mu, color=color, label=f"{config} ({len(runs)} seeds)")
+        ax.fill_between(steps, [m - e for m, e in zip(mu, se)], [m + e for m, e in zip(mu, se)], color=color, alpha=0.2)
+    ax.axhline(TARGET, ls="--", color="k", lw=1, label=f"embed_concat_ctx10 target {TARGET:g}")
+    not_run = [c for c, runs in raw.items() if not runs]
+    title = f"{ENV_ID}, {args.steps} steps: mean +- s.e. over seeds"
+    if not_run:
+        title += f"\nnot run: {', '.join(not_run)}"
     ax.set_xlabel("env steps")
     ax.set_ylabel("eval/episodic_return")
-    ax.set_title(f"{ENV_ID}: mean +- s.e. over seeds")
-    ax.legend()
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(os.path.join(args.out, "pendulum_pomdp.png"), dpi=120)
 
     print(open(md).read())
     print(f"wrote {args.out}/pendulum_pomdp.{{md,png,json}}")
     print(f"made by: {command}")
+    if failed:
+        print(f"FAILED runs: {', '.join(failed)}")
+        sys.exit(1)
 
 
 if __name__ == "__main__":
