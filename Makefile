@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 ARGS ?=
 
-.PHONY: train test report bench-pendulum-pomdp bench-update-time
+.PHONY: train test report
 
 $(VENV)/.installed: requirements.txt
 	python3 -m venv $(VENV)
@@ -21,9 +21,3 @@ test: $(VENV)/.installed
 # figures and tables from a sweep's logs: make report ARGS="runs/sweeps/rq2_sharing --group-by sharing"
 report: $(VENV)/.installed
 	$(PY) -m results report $(ARGS)
-
-bench-pendulum-pomdp: $(VENV)/.installed
-	$(PY) bench/pendulum_pomdp.py $(ARGS)
-
-bench-update-time: $(VENV)/.installed
-	$(PY) bench/update_time.py $(ARGS)

@@ -180,7 +180,8 @@ def main():
         "",
         f"Command: `{command}`",
         f"Machine: {platform.platform()}, {os.cpu_count()} CPUs, torch {torch.__version__}, {opts.threads} threads, "
-        f"{datetime.date.today().isoformat()}",
+        f"{datetime.date.today().isoformat()}; load average at the end {os.getloadavg()[0]:.1f} "
+        "(other work on the machine slows every row alike: compare ratios)",
         "",
     ])
     os.makedirs(os.path.dirname(opts.out), exist_ok=True)
