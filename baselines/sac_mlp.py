@@ -32,11 +32,12 @@ Choices the paper leaves open, made here:
     is an optional install; on MuJoCo a researcher passes CleanRL's SAC settings, e.g. --gamma 0.99
     --tau 0.005 --batch-size 256 --learning-starts 5000 --utd 1.
   * Env ids: gymnasium (MuJoCo), the MuJoCo-POMDP ids of pomdp_wrappers, and ManiSkill3 state tasks (e.g.
-    PickCube-v1, PushT-v1). Only an id gymnasium does not know imports mani_skill (install it with
-    requirements-maniskill.txt). A ManiSkill3 env runs on the CPU simulator, one per process (several
-    through gymnasium's vector env), with state observations, normalized dense rewards, no
-    reconfiguration on reset, and terminations ignored (fixed-length episodes that end by truncation, as
-    ManiSkill's SAC baseline trains and evaluates them).
+    PickCube-v1, PushT-v1). Only an id gymnasium does not know imports mani_skill (scripts/install_maniskill.sh
+    installs it and, without an NVIDIA driver, a CPU Vulkan device for SAPIEN). ManiSkill3 tasks have state
+    observations, normalized dense rewards, no reconfiguration on reset, and terminations ignored (fixed-length
+    episodes that end by truncation, as ManiSkill's SAC baseline trains and evaluates them). --sim-backend
+    physx_cpu (the default) runs one CPU simulator per env behind gymnasium's SyncVectorEnv; physx_cuda runs
+    all --num-envs in one GPU simulator behind ManiSkill3's vector env, converted to the same numpy API.
   * Success: where an env reports info["success"] (ManiSkill3 tasks do at every step), evaluation logs
     eval/success_once (success at any step of an episode) and eval/success_at_end (at its last step).
   * Evaluation runs a fresh stream for each evaluation.
@@ -49,7 +50,7 @@ import random
 import sys
 import time
 from dataclasses import asdict, dataclass, replace
-from typing import NamedTuple, Optional
+from typing import Literal, NamedTuple, Optional
 
 import gymnasium as gym
 import numpy as np
@@ -100,6 +101,12 @@ class Args:
     """the learning rate of the optimizers (policy, Q networks and entropy coefficient)"""
     num_envs: int = 1
     """the number of parallel game environments (each env's stream is kept separate)"""
+    num_eval_envs: int = 1
+    """the number of parallel evaluation envs (an evaluation runs until --eval-episodes episodes have ended)"""
+    sim_backend: Literal["physx_cpu", "physx_cuda"] = "physx_cpu"
+    """ManiSkill3 only: physx_cpu runs one CPU simulator per env (gymnasium's vector env); physx_cuda runs all envs in one GPU simulator (ManiSkill3's vector env)"""
+    control_mode: Optional[str] = None
+    """ManiSkill3 only: the robot's controller, e.g. pd_ee_delta_pos (None: the task's default, pd_joint_delta_pos)"""
     buffer_size: int = int(1e6)
     """the replay memory buffer size (env steps over all envs)"""
     gamma: float = 0.8
@@ -146,40 +153,49 @@ class Args:
     """evaluation-only mode: load this checkpoint, run --eval-episodes episodes, print the result, exit"""
 
 
+LAVAPIPE_ICD = os.path.join(sys.prefix, "share", "vulkan", "icd.d", "lvp_icd.json")
+"""the CPU Vulkan device (Mesa's lavapipe) that scripts/install_maniskill.sh registers in the virtual environment"""
+
+
 def is_maniskill(env_id):
     """A ManiSkill3 id? A gymnasium id never imports mani_skill; any other id is looked up in ManiSkill3's registry."""
     if env_id in gym.registry and "mani_skill" not in sys.modules:
         return False
+    if "VK_ICD_FILENAMES" not in os.environ and os.path.isfile(LAVAPIPE_ICD):
+        os.environ["VK_ICD_FILENAMES"] = LAVAPIPE_ICD  # SAPIEN needs a Vulkan device, even for state observations
     try:
         import mani_skill.envs  # noqa: F401  (registers ManiSkill3's tasks)
         from mani_skill.utils.registration import REGISTERED_ENVS
     except ImportError as e:
         raise ValueError(
             f"unknown env id {env_id!r}: not a gymnasium or MuJoCo-POMDP id (e.g. HalfCheetah-v4, Pendulum-P-v1), and "
-            f"ManiSkill3 ids (e.g. PickCube-v1) need mani_skill ({e}): pip install -r requirements-maniskill.txt"
+            f"ManiSkill3 ids (e.g. PickCube-v1) need mani_skill ({e}): run scripts/install_maniskill.sh (requirements-maniskill.txt and a Vulkan device)"
         ) from None
     return env_id in REGISTERED_ENVS
 
 
-def gym_make(env_id, **kwargs):
+MANISKILL_KWARGS = dict(obs_mode="state", reward_mode="normalized_dense", reconfiguration_freq=0)
+"""how every ManiSkill3 task is made: state observations, normalized dense rewards, no reconfiguration on reset"""
+
+
+def gym_make(env_id, control_mode=None, **kwargs):
     """gym.make; a ManiSkill3 task runs on the CPU simulator (one env per process) behind gymnasium's API."""
     if not is_maniskill(env_id):
         return gym.make(env_id, **kwargs)
     from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
-    env = gym.make(env_id, obs_mode="state", reward_mode="normalized_dense", sim_backend="physx_cpu",
-                   reconfiguration_freq=0, **kwargs)
+    env = gym.make(env_id, sim_backend="physx_cpu", control_mode=control_mode, **MANISKILL_KWARGS, **kwargs)
     return CPUGymWrapper(env, ignore_terminations=True)  # episodes end by truncation, as ManiSkill's SAC baseline
 
 
-def make_env(env_id, seed, idx, capture_video, run_name):
+def make_env(env_id, seed, idx, capture_video, run_name, control_mode=None):
     def thunk():
         if capture_video and idx == 0:
             os.environ.setdefault("MUJOCO_GL", "egl")  # headless MuJoCo rendering
-            env = gym_make(env_id, render_mode="rgb_array")
+            env = gym_make(env_id, control_mode, render_mode="rgb_array")
             env = gym.wrappers.RecordVideo(env, f"videos/{run_name}")
         else:
-            env = gym_make(env_id)
+            env = gym_make(env_id, control_mode)
         env = gym.wrappers.RecordEpisodeStatistics(env)
         env.action_space.seed(seed)
         return env
@@ -187,12 +203,73 @@ def make_env(env_id, seed, idx, capture_video, run_name):
     return thunk
 
 
+class ManiSkillBatchedEnvs:
+    """ManiSkill3's own vector env (all envs in one batched simulator, physx_cuda on a GPU) behind the numpy API and
+    the same-step autoreset infos of gymnasium's SyncVectorEnv that the rest of this file reads."""
+
+    def __init__(self, env_id, num_envs, seed, sim_backend, control_mode=None, video_dir=None):
+        from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
+
+        env = gym.make(env_id, num_envs=num_envs, sim_backend=sim_backend, control_mode=control_mode,
+                       render_mode="rgb_array" if video_dir else None, **MANISKILL_KWARGS)
+        if video_dir:  # ManiSkill's recorder tiles the batched envs' frames into one video per episode
+            from mani_skill.utils.wrappers.record import RecordEpisode
+
+            env = RecordEpisode(env, output_dir=video_dir, save_trajectory=False, video_fps=30,
+                                max_steps_per_video=env.spec.max_episode_steps)
+        self.envs = ManiSkillVectorEnv(env, num_envs, ignore_terminations=True, record_metrics=True)
+        self.num_envs = num_envs
+        self.single_observation_space = self.envs.single_observation_space
+        self.single_action_space = self.envs.single_action_space
+        self.single_action_space.seed(seed)
+
+    @staticmethod
+    def numpy(x):
+        return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+    def reset(self, seed=None):
+        obs, _ = self.envs.reset(seed=seed)
+        return self.numpy(obs).astype(np.float32), {}
+
+    def step(self, actions):
+        obs, rewards, terminations, truncations, infos = self.envs.step(
+            torch.as_tensor(actions, dtype=torch.float32, device=self.envs.device))
+        done = self.numpy(terminations | truncations).reshape(self.num_envs)
+        out = {}
+        if "success" in infos:
+            out["success"], out["_success"] = self.numpy(infos["success"]), np.ones(self.num_envs, bool)
+        if "final_info" in infos:  # the ended envs were reset: their last observation and info come aside
+            final, episode = infos["final_info"], infos["final_info"]["episode"]
+            out["final_obs"], out["_final_obs"] = self.numpy(infos["final_observation"]).astype(np.float32), done
+            out["final_info"] = {"episode": {"r": self.numpy(episode["return"]), "l": self.numpy(episode["episode_len"])},
+                                 "_episode": done}
+            if "success" in final:
+                out["final_info"]["success"], out["final_info"]["_success"] = self.numpy(final["success"]), done
+        return (self.numpy(obs).astype(np.float32), self.numpy(rewards).astype(np.float32),
+                self.numpy(terminations), self.numpy(truncations), out)
+
+    def close(self):
+        self.envs.close()
+
+
+def make_envs(args, num_envs, seed, capture_video, run_name):
+    """The vector env: gymnasium's SyncVectorEnv (MuJoCo; ManiSkill3 on physx_cpu, one simulator per env) or, for
+    --sim-backend physx_cuda, ManiSkill3's batched one."""
+    if is_maniskill(args.env_id) and args.sim_backend != "physx_cpu":
+        return ManiSkillBatchedEnvs(args.env_id, num_envs, seed, args.sim_backend, args.control_mode,
+                                    f"videos/{run_name}" if capture_video else None)
+    return gym.vector.SyncVectorEnv(
+        [make_env(args.env_id, seed + i, i, capture_video, run_name, args.control_mode) for i in range(num_envs)],
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+    )
+
+
 def check_args(args):
     """Fail before any work, in one line that says what to change."""
     if args.n_layer < 1 or args.hidden_dim < 1:
         raise ValueError("--n-layer and --hidden-dim must be >= 1")
-    if args.num_envs < 1 or args.batch_size < 1 or args.eval_episodes < 1:
-        raise ValueError("--num-envs, --batch-size and --eval-episodes must be >= 1")
+    if args.num_envs < 1 or args.num_eval_envs < 1 or args.batch_size < 1 or args.eval_episodes < 1:
+        raise ValueError("--num-envs, --num-eval-envs, --batch-size and --eval-episodes must be >= 1")
     if args.policy_frequency < 1 or args.target_network_frequency < 1:
         raise ValueError("--policy-frequency and --target-network-frequency must be >= 1")
     if not args.utd > 0 or not args.alpha > 0:
@@ -204,19 +281,25 @@ def check_args(args):
     for flag, path in (("--resume", args.resume), ("--eval-checkpoint", args.eval_checkpoint)):
         if path is not None and not os.path.isfile(path):
             raise ValueError(f"{flag} {path}: no such checkpoint file")
-    if not is_maniskill(args.env_id) and args.env_id not in gym.registry:
+    maniskill = is_maniskill(args.env_id)
+    if not maniskill and args.env_id not in gym.registry:
         raise ValueError(
             f"unknown env id {args.env_id!r}: use a registered gymnasium id (e.g. HalfCheetah-v4, Pusher-v5), "
             f"a MuJoCo-POMDP id (e.g. HalfCheetah-P-v4, Pendulum-P-v1) or a ManiSkill3 id (e.g. PickCube-v1)"
         )
+    if not maniskill and (args.sim_backend != "physx_cpu" or args.control_mode is not None):
+        raise ValueError(f"--sim-backend and --control-mode are ManiSkill3 options; {args.env_id} is a gymnasium id")
+    if args.sim_backend == "physx_cuda" and not (args.cuda and torch.cuda.is_available()):
+        raise ValueError("--sim-backend physx_cuda needs a CUDA GPU (and --cuda): on a CPU-only machine use physx_cpu")
 
 
-def check_env(env_id):
+def check_env(env_id, control_mode=None):
     """The agent needs a Box action space and a flat Box observation."""
     try:
-        env = gym_make(env_id)
+        env = gym_make(env_id, control_mode)
     except Exception as e:  # e.g. Pusher-v4 needs mujoco<3 under gymnasium 1.x
-        raise ValueError(f"cannot make env {env_id!r} ({type(e).__name__}: {e}); for Pusher use Pusher-v5") from None
+        hint = "; for Pusher use Pusher-v5" if env_id.startswith("Pusher") else ""
+        raise ValueError(f"cannot make env {env_id!r} ({type(e).__name__}: {e}){hint}") from None
     obs_space, act_space = env.observation_space, env.action_space
     env.close()
     if not isinstance(act_space, gym.spaces.Box):
@@ -653,7 +736,7 @@ if __name__ == "__main__":
             args = replace(Args(**checkpoint["args"]), resume=cli_args.resume, eval_checkpoint=cli_args.eval_checkpoint)
             if args.eval_checkpoint:
                 args = replace(args, eval_episodes=cli_args.eval_episodes, capture_video=cli_args.capture_video, cuda=cli_args.cuda)
-        check_env(args.env_id)
+        check_env(args.env_id, args.control_mode)
     except ValueError as e:
         raise SystemExit(f"{os.path.basename(__file__)}: error: {e}")
     run_name = checkpoint["run_name"] if args.resume else f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
@@ -667,14 +750,8 @@ if __name__ == "__main__":
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
 
     # env setup
-    envs = gym.vector.SyncVectorEnv(
-        [make_env(args.env_id, args.seed + i, i, args.capture_video, run_name) for i in range(args.num_envs)],
-        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
-    )
-    eval_envs = gym.vector.SyncVectorEnv(
-        [make_env(args.env_id, args.seed + 100_000, 0, args.capture_video and bool(args.eval_checkpoint), run_name)],
-        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
-    )
+    envs = make_envs(args, args.num_envs, args.seed, args.capture_video and not args.eval_checkpoint, run_name)
+    eval_envs = make_envs(args, args.num_eval_envs, args.seed + 100_000, args.capture_video and bool(args.eval_checkpoint), run_name)
 
     agent = ActorCritic(envs, args).to(device)
     target = copy.deepcopy(agent)
