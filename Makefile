@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 ARGS ?=
 
-.PHONY: train test report
+.PHONY: train test report maniskill
 
 $(VENV)/.installed: requirements.txt
 	python3 -m venv $(VENV)
@@ -21,3 +21,7 @@ test: $(VENV)/.installed
 # figures and tables from a sweep's logs: make report ARGS="runs/sweeps/rq2_sharing --group-by sharing"
 report: $(VENV)/.installed
 	$(PY) -m results report $(ARGS)
+
+# ManiSkill3 (optional, about 1.3 GB) into the same environment, and a CPU Vulkan device where no NVIDIA driver is
+maniskill: $(VENV)/.installed
+	bash scripts/install_maniskill.sh $(VENV)
