@@ -1,0 +1,1017 @@
+# SAC with a CNN encoder and MLP networks for image-based ManiSkill3 tasks, in one file (CleanRL style): the paper's
+# SAC-CNN baseline. Paper: "A New Perspective on Transformers in Online Reinforcement Learning for Continuous Control".
+"""SAC-CNN: the memoryless baseline of sac_gpt_rgb.py, as baselines/sac_mlp.py is to sac_gpt.py.
+
+The paper's SAC-CNN of "Image-based ManiSkill3 Environments" (PushCube-v1, PickCube-v1, PokeCube-v1): each camera
+frame goes through sac_gpt_rgb.py's light CNN, its features (with the state vector beside them) are the input of
+sac_mlp.py's MLPs, 3 hidden layers of 256, and there is no sequence: the agent sees o_t alone.
+
+Choices the paper leaves open, made here:
+  * Env layer, replay buffer, evaluation and checkpoints are sac_gpt_rgb.py's, unchanged: ManiSkill3 ids only
+    (default PushCube-v1), obs_mode "rgb" at --image-size x --image-size flattened to {'rgb', 'state'} (the state
+    vector with --include-state, the default), each frame stored once as uint8, with a context of one step: a
+    window is o_t alone (nothing to slice or mask) and the next-step window o_{t+1}, which at the last step of an
+    episode is the episode's final observation. Truncation bootstraps from it, termination does not. Acting and
+    evaluation read o_t with the code that builds training windows (acting_window), as in sac_gpt_rgb.py.
+  * The CNN is sac_gpt_rgb.py's (3x3 convolutions with ReLU and 2x2 max-pooling, channels 16, 32, 64, then 64 until
+    the side is at most 4; Linear to --cnn-features and ReLU; pixels in [0, 1]), and it takes the place of
+    sac_gpt_rgb.py's backbone: --sharing wires it as there (the target networks include the CNNs). separate, the
+    default, gives the actor its own CNN and the twin critics theirs; shared trains one CNN with both losses;
+    frozen shares it and detaches the critic's features, so the critic loss reaches only the Q heads. (ManiSkill's
+    own RGB SAC shares one encoder the other way round, trained by the critic loss, the actor's input detached;
+    that wiring is not a flag.)
+  * The actor and the twin critics are sac_mlp.py's MLPs on the encoder's vector of o_t: 3 hidden layers of 256
+    (the paper's SAC-MLP, App. A: the size of ManiSkill3's SAC baseline).
+  * SAC as sac_gpt_rgb.py (CleanRL's): a tanh-squashed Gaussian policy whose log-std is squashed into [-5, 2], twin
+    soft Q networks with Polyak-averaged targets, the next action (and its log-probability) from the current policy,
+    entropy autotuning (--autotune) toward -act_dim from --alpha 0.2, --policy-frequency delayed policy steps made
+    up for by that many steps at a time, --utd gradient updates per env step (over all envs), and the paper's SAC
+    settings (ManiSkill3's SAC baseline, its Appendix A): gamma 0.8, tau 0.01, batch 1024, learning starts 4000, lr
+    3e-4. Evaluation acts with tanh(mean), rescaled, and logs eval/success_once and eval/success_at_end.
+  * --sim-backend physx_cpu (the default) runs one CPU simulator per env behind gymnasium's SyncVectorEnv;
+    physx_cuda runs all --num-envs in one GPU simulator behind ManiSkill3's vector env, converted to the same numpy
+    dict observations and SyncVectorEnv infos. --capture-video records env 0 (RecordVideo) on physx_cpu and
+    ManiSkill's RecordEpisode on physx_cuda.
+  * Evaluation runs a fresh stream for each evaluation; --resume continues a run with the checkpoint's own
+    arguments, the envs starting a fresh episode.
+"""
+import copy
+import math
+import os
+import random
+import sys
+import time
+from dataclasses import asdict, dataclass, replace
+from typing import Literal, NamedTuple, Optional
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import torch.optim as optim
+import tyro
+from torch.utils.tensorboard import SummaryWriter
+
+PROGRESS_SECONDS = 30.0
+"""how often the progress line is printed"""
+CONTEXT_LEN, SLICING, MASKING = 1, "cross_episode", "none"
+"""memoryless: sac_gpt_rgb.py's frame buffer with a context of one step, so a window is o_t alone"""
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment"""
+    seed: int = 1
+    """seed of the experiment"""
+    torch_deterministic: bool = True
+    """if toggled, `torch.backends.cudnn.deterministic=False`"""
+    cuda: bool = True
+    """if toggled, cuda will be enabled by default"""
+    track: bool = False
+    """if toggled, this experiment will be tracked with Weights and Biases"""
+    wandb_project_name: str = "transformers-online-rl"
+    """the wandb's project name"""
+    wandb_entity: Optional[str] = None
+    """the entity (team) of wandb's project"""
+    capture_video: bool = False
+    """whether to capture videos of the agent performances (check out `videos` folder)"""
+    save_model: bool = False
+    """whether to save checkpoints into the `runs/{run_name}` folder (periodic `checkpoint.pt` and the final model)"""
+
+    # Algorithm specific arguments
+    env_id: str = "PushCube-v1"
+    """the id of the ManiSkill3 task, observed through its camera (e.g. PushCube-v1, PickCube-v1, PokeCube-v1)"""
+    total_timesteps: int = 1000000
+    """total env steps of the experiments (over all parallel envs)"""
+    learning_rate: float = 3e-4
+    """the learning rate of the optimizers (policy, Q networks and entropy coefficient)"""
+    num_envs: int = 1
+    """the number of parallel game environments (each env's stream is kept separate)"""
+    num_eval_envs: int = 1
+    """the number of parallel evaluation envs (an evaluation runs until --eval-episodes episodes have ended)"""
+    sim_backend: Literal["physx_cpu", "physx_cuda"] = "physx_cpu"
+    """physx_cpu runs one CPU simulator per env (gymnasium's vector env); physx_cuda runs all envs in one GPU simulator (ManiSkill3's vector env)"""
+    control_mode: Optional[str] = None
+    """the robot's controller, e.g. pd_ee_delta_pos (None: the task's default, pd_joint_delta_pos)"""
+    image_size: int = 64
+    """the camera's resolution: frames are image_size x image_size RGB"""
+    include_state: bool = True
+    """feed the task's state vector (proprioception, goal) beside each frame's CNN features, as ManiSkill's RGB SAC does"""
+    buffer_size: int = int(1e6)
+    """the replay memory buffer size (env steps over all envs)"""
+    gamma: float = 0.8
+    """the discount factor gamma"""
+    tau: float = 0.01
+    """target smoothing coefficient (default: 0.01)"""
+    batch_size: int = 1024
+    """the batch size of sample from the reply memory"""
+    learning_starts: int = 4000
+    """timestep to start learning"""
+    utd: float = 0.5
+    """update-to-data ratio: gradient updates per env step (over all envs), made after each vector-env step"""
+    policy_frequency: int = 2
+    """the frequency of training policy (delayed), in updates"""
+    target_network_frequency: int = 1
+    """the frequency of updates for the target networks, in updates"""
+    alpha: float = 0.2
+    """entropy regularization coefficient (the starting value with --autotune)"""
+    autotune: bool = True
+    """automatic tuning of the entropy coefficient"""
+
+    # CNN and MLP networks
+    cnn_features: int = 256
+    """the width of the CNN's output, the features of one frame"""
+    n_layer: int = 3
+    """the number of hidden layers of the actor and of each critic"""
+    hidden_dim: int = 256
+    """the width of those hidden layers"""
+    sharing: Literal["separate", "shared", "frozen"] = "separate"
+    """RQ2 for the CNN: one each for actor and critics; one shared by actor and critic losses; shared but frozen for the critic (actor loss only)"""
+
+    # Evaluation, logging and checkpoints
+    eval_freq: int = 10000
+    """evaluate the deterministic policy every this many env steps (0: only at the end)"""
+    eval_episodes: int = 10
+    """the number of evaluation episodes (the paper uses 100)"""
+    early_steps: int = 14
+    """log the mean eval reward of each of the first this many steps of an episode (RQ3)"""
+    log_freq: int = 100
+    """log losses, gradient norms and SPS every this many updates"""
+    checkpoint_freq: int = 50000
+    """with --save-model, write `checkpoint.pt` every this many env steps"""
+    save_buffer: bool = False
+    """with --save-model, also store the replay buffer in checkpoints (so --resume continues without refilling)"""
+    resume: Optional[str] = None
+    """path of a checkpoint to continue a killed run from (its own arguments are used)"""
+    eval_checkpoint: Optional[str] = None
+    """evaluation-only mode: load this checkpoint, run --eval-episodes episodes, print the result, exit"""
+
+
+LAVAPIPE_ICD = os.path.join(sys.prefix, "share", "vulkan", "icd.d", "lvp_icd.json")
+"""the CPU Vulkan device (Mesa's lavapipe) that scripts/install_maniskill.sh registers in the virtual environment"""
+
+
+def is_maniskill(env_id):
+    """A ManiSkill3 id? A gymnasium id never imports mani_skill; any other id is looked up in ManiSkill3's registry."""
+    if env_id in gym.registry and "mani_skill" not in sys.modules:
+        return False
+    if "VK_ICD_FILENAMES" not in os.environ and os.path.isfile(LAVAPIPE_ICD):
+        os.environ["VK_ICD_FILENAMES"] = LAVAPIPE_ICD  # SAPIEN needs a Vulkan device, even for state observations
+    try:
+        import mani_skill.envs  # noqa: F401  (registers ManiSkill3's tasks)
+        from mani_skill.utils.registration import REGISTERED_ENVS
+    except ImportError as e:
+        raise ValueError(
+            f"unknown env id {env_id!r}: not a gymnasium or MuJoCo-POMDP id (e.g. HalfCheetah-v4, Pendulum-P-v1), and "
+            f"ManiSkill3 ids (e.g. PickCube-v1) need mani_skill ({e}): run scripts/install_maniskill.sh (requirements-maniskill.txt and a Vulkan device)"
+        ) from None
+    return env_id in REGISTERED_ENVS
+
+
+MANISKILL_KWARGS = dict(obs_mode="rgb", reward_mode="normalized_dense", reconfiguration_freq=0)
+"""how every ManiSkill3 task is made: camera observations (with the state vector), normalized dense rewards, no reconfiguration on reset"""
+
+
+def maniskill_make(env_id, image_size, include_state, **kwargs):
+    """gym.make of a ManiSkill3 task (after is_maniskill, which registers the tasks and SAPIEN's Vulkan device), its
+    observation flattened to {'rgb': the camera frame, 'state': the state vector} ('rgb' alone without include_state)."""
+    from mani_skill.utils.wrappers.flatten import FlattenRGBDObservationWrapper
+
+    env = gym.make(env_id, sensor_configs=dict(width=image_size, height=image_size), **MANISKILL_KWARGS, **kwargs)
+    return FlattenRGBDObservationWrapper(env, rgb=True, depth=False, state=include_state)
+
+
+def gym_make(env_id, control_mode=None, image_size=64, include_state=True, **kwargs):
+    """A ManiSkill3 task on the CPU simulator (one env per process) behind gymnasium's API: numpy dict observations."""
+    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+
+    env = maniskill_make(env_id, image_size, include_state, sim_backend="physx_cpu", control_mode=control_mode, **kwargs)
+    return CPUGymWrapper(env, ignore_terminations=True)  # episodes end by truncation, as ManiSkill's SAC baseline
+
+
+def make_env(env_id, seed, idx, capture_video, run_name, control_mode=None, image_size=64, include_state=True):
+    def thunk():
+        if capture_video and idx == 0:
+            env = gym_make(env_id, control_mode, image_size, include_state, render_mode="rgb_array")
+            env = gym.wrappers.RecordVideo(env, f"videos/{run_name}")
+        else:
+            env = gym_make(env_id, control_mode, image_size, include_state)
+        env = gym.wrappers.RecordEpisodeStatistics(env)
+        env.action_space.seed(seed)
+        return env
+
+    return thunk
+
+
+class ManiSkillBatchedEnvs:
+    """ManiSkill3's own vector env (all envs in one batched simulator, physx_cuda on a GPU) behind the numpy API and
+    the same-step autoreset infos of gymnasium's SyncVectorEnv that the rest of this file reads."""
+
+    def __init__(self, env_id, num_envs, seed, sim_backend, control_mode=None, image_size=64, include_state=True,
+                 video_dir=None):
+        from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
+
+        env = maniskill_make(env_id, image_size, include_state, num_envs=num_envs, sim_backend=sim_backend,
+                             control_mode=control_mode, render_mode="rgb_array" if video_dir else None)
+        if video_dir:  # ManiSkill's recorder tiles the batched envs' frames into one video per episode
+            from mani_skill.utils.wrappers.record import RecordEpisode
+
+            env = RecordEpisode(env, output_dir=video_dir, save_trajectory=False, video_fps=30,
+                                max_steps_per_video=env.spec.max_episode_steps)
+        self.envs = ManiSkillVectorEnv(env, num_envs, ignore_terminations=True, record_metrics=True)
+        self.num_envs = num_envs
+        self.single_observation_space = self.envs.single_observation_space
+        self.single_action_space = self.envs.single_action_space
+        self.single_action_space.seed(seed)
+
+    @staticmethod
+    def numpy(x):
+        return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+    def numpy_obs(self, obs):
+        """{'rgb': (E, H, W, C) uint8, 'state': (E, state_dim) float32}, as numpy arrays."""
+        return {key: self.numpy(value) for key, value in obs.items()}
+
+    def reset(self, seed=None):
+        obs, _ = self.envs.reset(seed=seed)
+        return self.numpy_obs(obs), {}
+
+    def step(self, actions):
+        obs, rewards, terminations, truncations, infos = self.envs.step(
+            torch.as_tensor(actions, dtype=torch.float32, device=self.envs.device))
+        done = self.numpy(terminations | truncations).reshape(self.num_envs)
+        out = {}
+        if "success" in infos:
+            out["success"], out["_success"] = self.numpy(infos["success"]), np.ones(self.num_envs, bool)
+        if "final_info" in infos:  # the ended envs were reset: their last observation and info come aside
+            final, episode = infos["final_info"], infos["final_info"]["episode"]
+            final_obs = self.numpy_obs(infos["final_observation"])
+            out["final_obs"] = np.full(self.num_envs, None, dtype=object)  # one dict per env, as SyncVectorEnv's
+            for env in np.flatnonzero(done):
+                out["final_obs"][env] = {key: value[env] for key, value in final_obs.items()}
+            out["_final_obs"] = done
+            out["final_info"] = {"episode": {"r": self.numpy(episode["return"]), "l": self.numpy(episode["episode_len"])},
+                                 "_episode": done}
+            if "success" in final:
+                out["final_info"]["success"], out["final_info"]["_success"] = self.numpy(final["success"]), done
+        return (self.numpy_obs(obs), self.numpy(rewards).astype(np.float32),
+                self.numpy(terminations), self.numpy(truncations), out)
+
+    def close(self):
+        self.envs.close()
+
+
+def make_envs(args, num_envs, seed, capture_video, run_name):
+    """The vector env: gymnasium's SyncVectorEnv (physx_cpu, one simulator per env) or, for --sim-backend
+    physx_cuda, ManiSkill3's batched one."""
+    if args.sim_backend != "physx_cpu":
+        return ManiSkillBatchedEnvs(args.env_id, num_envs, seed, args.sim_backend, args.control_mode, args.image_size,
+                                    args.include_state, f"videos/{run_name}" if capture_video else None)
+    return gym.vector.SyncVectorEnv(
+        [make_env(args.env_id, seed + i, i, capture_video, run_name, args.control_mode, args.image_size,
+                  args.include_state) for i in range(num_envs)],
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+    )
+
+
+def check_args(args):
+    """Fail before any work, in one line that says what to change."""
+    if args.n_layer < 1 or args.hidden_dim < 1:
+        raise ValueError("--n-layer and --hidden-dim must be >= 1")
+    if args.image_size < 8 or args.cnn_features < 1:
+        raise ValueError(f"--image-size must be >= 8 (the CNN pools 3 times; got {args.image_size}), --cnn-features >= 1")
+    if args.num_envs < 1 or args.num_eval_envs < 1 or args.batch_size < 1 or args.eval_episodes < 1:
+        raise ValueError("--num-envs, --num-eval-envs, --batch-size and --eval-episodes must be >= 1")
+    if args.policy_frequency < 1 or args.target_network_frequency < 1:
+        raise ValueError("--policy-frequency and --target-network-frequency must be >= 1")
+    if not args.utd > 0 or not args.alpha > 0:
+        raise ValueError(f"--utd and --alpha must be > 0 (got {args.utd} and {args.alpha})")
+    if args.buffer_size // args.num_envs < CONTEXT_LEN + 2:
+        raise ValueError(f"--buffer-size must hold at least {CONTEXT_LEN + 2} steps per env")
+    if args.eval_freq < 0 or args.early_steps < 0 or args.log_freq < 1 or args.checkpoint_freq < 1:
+        raise ValueError("--eval-freq and --early-steps must be >= 0, --log-freq and --checkpoint-freq >= 1")
+    for flag, path in (("--resume", args.resume), ("--eval-checkpoint", args.eval_checkpoint)):
+        if path is not None and not os.path.isfile(path):
+            raise ValueError(f"{flag} {path}: no such checkpoint file")
+    if not is_maniskill(args.env_id):
+        raise ValueError(
+            f"{args.env_id!r} is not a ManiSkill3 task: this agent observes ManiSkill3 tasks through their camera "
+            f"(e.g. PushCube-v1, PickCube-v1, PokeCube-v1); gymnasium and MuJoCo-POMDP ids run with baselines/sac_mlp.py"
+        )
+    if args.sim_backend == "physx_cuda" and not (args.cuda and torch.cuda.is_available()):
+        raise ValueError("--sim-backend physx_cuda needs a CUDA GPU (and --cuda): on a CPU-only machine use physx_cpu")
+
+
+def check_env(env_id, control_mode=None, image_size=64, include_state=True):
+    """The agent needs a Box action space and an 'rgb' camera frame (H, W, C) of uint8 (and a flat 'state' vector)."""
+    try:
+        env = gym_make(env_id, control_mode, image_size, include_state)
+    except Exception as e:  # e.g. an unknown --control-mode, or no Vulkan device for SAPIEN
+        raise ValueError(f"cannot make env {env_id!r} ({type(e).__name__}: {e})".replace("\n", " ")) from None
+    obs_space, act_space = env.observation_space, env.action_space
+    env.close()
+    if not isinstance(act_space, gym.spaces.Box):
+        raise ValueError(f"{env_id} has a {type(act_space).__name__} action space: SAC needs continuous (Box) actions")
+    spaces = obs_space.spaces if isinstance(obs_space, gym.spaces.Dict) else {}
+    frame, state = spaces.get("rgb"), spaces.get("state")
+    no_state = include_state and (state is None or len(state.shape) != 1)
+    if frame is None or len(frame.shape) != 3 or frame.dtype != np.uint8 or no_state:
+        raise ValueError(f"{env_id} has a {obs_space} observation: this agent needs an 'rgb' frame (H, W, C) of uint8"
+                         + (" and a flat 'state' vector" if include_state else ""))
+
+
+def obs_shapes(space):
+    """The frame shape (H, W, C) and the length of the state vector (0 without --include-state) of an observation."""
+    return space["rgb"].shape, (space["state"].shape[0] if "state" in space.spaces else 0)
+
+
+class FrameWindow(NamedTuple):
+    """Context windows as the replay buffer stores them, one per row: for each of the M steps n, o_n (a camera frame
+    and a state vector, for the backbone to encode), a_{n-1} and r_n."""
+
+    frames: torch.Tensor  # (B, M, H, W, C) uint8
+    state: torch.Tensor  # (B, M, state_dim), state_dim 0 without --include-state
+    prev_actions: torch.Tensor  # (B, M, act_dim)
+    prev_rewards: torch.Tensor  # (B, M)
+
+
+# ALGO LOGIC: initialize agent here:
+class CNN(nn.Module):
+    """The paper's light encoder of one frame: 3x3 convolutions with ReLU, each followed by a 2x2 max-pool, channels
+    16, 32, 64 and then 64 again until the side is at most 4; flattened, Linear to `features` and ReLU."""
+
+    def __init__(self, frame_shape, features):
+        super().__init__()
+        height, width, channels = frame_shape
+        layers, side = [], max(height, width)
+        for out in (16, 32, 64):
+            layers += [nn.Conv2d(channels, out, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2)]
+            channels, side = out, side // 2
+        while side > 4:
+            layers += [nn.Conv2d(64, 64, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2)]
+            side //= 2
+        self.convs = nn.Sequential(*layers, nn.Flatten())
+        with torch.no_grad():
+            flat = self.convs(torch.zeros(1, frame_shape[2], height, width)).shape[1]
+        self.fc = nn.Linear(flat, features)
+
+    def forward(self, frames):
+        """(..., H, W, C) uint8 frames -> (..., features), all frames in one batch."""
+        lead = frames.shape[:-3]
+        x = frames.reshape(-1, *frames.shape[-3:]).permute(0, 3, 1, 2).float() / 255.0  # pixels in [0, 1]
+        return F.relu(self.fc(self.convs(x))).reshape(*lead, -1)
+
+
+class Encoder(nn.Module):
+    """o_n as one vector per step: the CNN's features of frame n, with the state vector beside them."""
+
+    def __init__(self, frame_shape, state_dim, args):
+        super().__init__()
+        self.cnn = CNN(frame_shape, args.cnn_features)
+        self.out_dim = args.cnn_features + state_dim
+
+    def forward(self, window, read_step=None):
+        """(B, M, out_dim): every step's observation vector (each step is encoded alone, so read_step changes nothing)."""
+        return torch.cat([self.cnn(window.frames), window.state], dim=-1)
+
+
+LOG_STD_MAX = 2
+LOG_STD_MIN = -5
+
+
+class Actor(nn.Module):
+    """The tanh-squashed Gaussian policy pi(a | o_t)."""
+
+    def __init__(self, env, obs_dim, n_layer, hidden):
+        super().__init__()
+        self.fcs = nn.ModuleList([nn.Linear(obs_dim if k == 0 else hidden, hidden) for k in range(n_layer)])
+        self.fc_mean = nn.Linear(hidden, np.prod(env.single_action_space.shape))
+        self.fc_logstd = nn.Linear(hidden, np.prod(env.single_action_space.shape))
+        # action rescaling
+        self.register_buffer(
+            "action_scale",
+            torch.tensor((env.single_action_space.high - env.single_action_space.low) / 2.0, dtype=torch.float32),
+        )
+        self.register_buffer(
+            "action_bias",
+            torch.tensor((env.single_action_space.high + env.single_action_space.low) / 2.0, dtype=torch.float32),
+        )
+
+    def forward(self, h):
+        x = h
+        for fc in self.fcs:
+            x = F.relu(fc(x))
+        mean = self.fc_mean(x)
+        log_std = torch.tanh(self.fc_logstd(x))
+        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (log_std + 1)  # squashed into [min, max]
+        return mean, log_std
+
+    def get_action(self, h):
+        """A reparameterised sample, its log-probability (summed over action dims) and the deterministic action."""
+        mean, log_std = self(h)
+        normal = torch.distributions.Normal(mean, log_std.exp())
+        x_t = normal.rsample()  # mean + std * eps, differentiable
+        y_t = torch.tanh(x_t)
+        action = y_t * self.action_scale + self.action_bias
+        # change of variables through tanh and the rescaling
+        log_prob = normal.log_prob(x_t) - torch.log(self.action_scale * (1 - y_t.pow(2)) + 1e-6)
+        return action, log_prob.sum(-1), torch.tanh(mean) * self.action_scale + self.action_bias
+
+
+class QNetwork(nn.Module):
+    """Q(o_t, a_t), CleanRL's soft Q network: the action joins the observation at the input."""
+
+    def __init__(self, env, obs_dim, n_layer, hidden):
+        super().__init__()
+        act_dim = np.prod(env.single_action_space.shape)
+        self.fcs = nn.ModuleList([nn.Linear(obs_dim + act_dim if k == 0 else hidden, hidden) for k in range(n_layer)])
+        self.fc_q = nn.Linear(hidden, 1)
+
+    def forward(self, h, a):
+        x = torch.cat([h, a], -1)
+        for fc in self.fcs:
+            x = F.relu(fc(x))
+        return self.fc_q(x).squeeze(-1)
+
+
+class ActorCritic(nn.Module):
+    """The actor, the twin critics (MLPs on o_t, the one step of a window) and their CNN encoder(s), wired by --sharing."""
+
+    def __init__(self, env, args):
+        super().__init__()
+        frame_shape, state_dim = obs_shapes(env.single_observation_space)
+        self.sharing = args.sharing
+        self.actor_backbone = Encoder(frame_shape, state_dim, args)
+        # shared and frozen: one module under two names, so the target copy shares it too
+        separate = args.sharing == "separate"
+        self.critic_backbone = Encoder(frame_shape, state_dim, args) if separate else self.actor_backbone
+        d = self.actor_backbone.out_dim
+        self.actor = Actor(env, d, args.n_layer, args.hidden_dim)
+        self.qf1 = QNetwork(env, d, args.n_layer, args.hidden_dim)
+        self.qf2 = QNetwork(env, d, args.n_layer, args.hidden_dim)
+
+    def act(self, window, read_step, sample=False):
+        """The action at o_t: tanh(mean) rescaled (evaluation), or a sample of the policy (training)."""
+        action, _, mean = self.actor.get_action(self.actor_backbone(window, read_step))
+        return (action if sample else mean)[:, 0]
+
+    def critic_features(self, window, read_step):
+        h = self.critic_backbone(window, read_step)
+        return h.detach() if self.sharing == "frozen" else h  # frozen: critic gradients stop here
+
+    def actor_parameters(self):
+        return list(self.actor_backbone.parameters()) + list(self.actor.parameters())
+
+    def critic_parameters(self):
+        heads = list(self.qf1.parameters()) + list(self.qf2.parameters())
+        return heads if self.sharing == "frozen" else list(self.critic_backbone.parameters()) + heads
+
+
+class SequenceBatch(NamedTuple):
+    window: FrameWindow  # windows ending at o_t (every_token: windows starting anywhere in an episode)
+    next_window: FrameWindow  # the same windows one step later: they end at o_{t+1} or the final observation
+    read_step: Optional[torch.Tensor]  # (B,) the trained step of each window; None: every step (every_token)
+    actions: torch.Tensor  # (B, K, act_dim), K = 1 or M (every_token)
+    rewards: torch.Tensor  # (B, K)
+    terminations: torch.Tensor  # (B, K) 1.0 where the episode terminated (no bootstrap); truncation bootstraps
+    loss_mask: torch.Tensor  # (B, K) 1.0 where a loss is taken
+
+
+class SequenceReplayBuffer:
+    """Each env's stream stored once, in order; windows are gathered by index at sample time (RQ3).
+
+    Per step n of each env: o_n (its camera frame as uint8, once, and its state vector), a_n, r_n (the reward of
+    a_n), terminated, truncated, and the step's index within its episode; where an episode ended, its final
+    observation (frame and state) is kept aside (one per episode).
+    The slot at the write head holds the pending observation, the one the agent is about to act on, so
+    acting reads its context with the same code that builds training windows.
+    """
+
+    def __init__(self, buffer_size, num_envs, frame_shape, state_dim, act_dim, context_len, slicing, masking, device,
+                 seed=0):
+        self.capacity = buffer_size // num_envs  # steps per env
+        self.num_envs, self.context_len, self.slicing, self.masking = num_envs, context_len, slicing, masking
+        self.device = device
+        L, E = self.capacity, num_envs
+        self.frames = np.zeros((L, E, *frame_shape), dtype=np.uint8)
+        self.state = np.zeros((L, E, state_dim), dtype=np.float32)
+        self.actions = np.zeros((L, E, act_dim), dtype=np.float32)
+        self.rewards = np.zeros((L, E), dtype=np.float32)
+        self.terminations = np.zeros((L, E), dtype=bool)
+        self.truncations = np.zeros((L, E), dtype=bool)
+        self.episode_step = np.zeros((L, E), dtype=np.int32)  # 0 at an episode's first step
+        self.final_obs = {}  # (slot, env) -> final (frame, state) of the episode that ended at that step
+        self.t = 0  # completed steps per env; step t is the pending one
+        self.pending_episode_step = np.zeros(E, dtype=np.int32)
+        self.rng = np.random.default_rng(seed)
+
+    def observe(self, obs):
+        """Write the observations the envs are about to act on (step t) into the head slot."""
+        slot = self.t % self.capacity
+        self.frames[slot] = obs["rgb"]
+        self.state[slot] = obs.get("state", 0.0)  # no 'state' without --include-state
+        self.episode_step[slot] = self.pending_episode_step
+        for env in range(self.num_envs):
+            self.final_obs.pop((slot, env), None)
+
+    def add(self, actions, rewards, terminations, truncations, final_obs):
+        """Complete step t; final_obs[env] is read only where that env's episode ended."""
+        slot = self.t % self.capacity
+        self.actions[slot] = actions
+        self.rewards[slot] = rewards
+        self.terminations[slot] = terminations
+        self.truncations[slot] = truncations
+        done = np.logical_or(terminations, truncations)
+        for env in np.flatnonzero(done):
+            self.final_obs[(slot, env)] = (np.array(final_obs[env]["rgb"], dtype=np.uint8),
+                                           np.array(final_obs[env].get("state", ()), dtype=np.float32))
+        self.pending_episode_step = np.where(done, 0, self.episode_step[slot] + 1).astype(np.int32)
+        self.t += 1
+
+    def end_episodes(self):
+        """End every env's episode at the last complete step, as truncated, with the pending observation as its
+        final one: for a resumed run, whose envs start new episodes outside the stored stream."""
+        last, head = (self.t - 1) % self.capacity, self.t % self.capacity
+        for env in range(self.num_envs):
+            if self.t > 0 and not (self.terminations[last, env] or self.truncations[last, env]):
+                self.truncations[last, env] = True
+                self.final_obs[(last, env)] = (self.frames[head, env].copy(), self.state[head, env].copy())
+        self.pending_episode_step[:] = 0
+
+    def oldest(self):
+        """The first step still stored (the head slot overwrote the one before it)."""
+        return max(0, self.t - self.capacity + 1)
+
+    def bytes_per_transition(self):
+        arrays = (self.frames, self.state, self.actions, self.rewards, self.terminations, self.truncations,
+                  self.episode_step)
+        row = sum(a.nbytes for a in arrays) / (self.capacity * self.num_envs)
+        finals = sum(frame.nbytes + state.nbytes for frame, state in self.final_obs.values())
+        stored = max(1, (self.t - self.oldest()) * self.num_envs)
+        return row + finals / stored
+
+    def _tokens(self, n, env, episode_start, shifted):
+        """Tokens of stream steps n (B, W) of env (B, 1) for a window of the episode that began at episode_start.
+
+        shifted: a next-step window, where the step after the episode's last one is its final observation.
+        """
+        L = self.capacity
+        stored = (n >= 0) & (n <= self.t)
+        slot, prev_slot = n % L, (n - 1) % L
+        frames = np.where(stored[..., None, None, None], self.frames[slot, env], 0)
+        state = np.where(stored[..., None], self.state[slot, env], 0.0)
+        prev_done = self.terminations[prev_slot, env] | self.truncations[prev_slot, env]
+        prev_in_episode = (n - 1 >= 0) & (n - 1 < self.t) & (n - 1 - self.episode_step[prev_slot, env] == episode_start)
+        is_final = shifted & prev_done & prev_in_episode
+        for b, w in zip(*np.nonzero(is_final)):
+            frames[b, w], state[b, w] = self.final_obs[(slot[b, w] - 1) % L, env[b, 0]]
+        has_prev = is_final | (stored & (self.episode_step[slot, env] > 0))  # a_{n-1}, r_n exist in n's episode
+        prev_actions = np.where(has_prev[..., None], self.actions[prev_slot, env], 0.0)
+        prev_rewards = np.where(has_prev, self.rewards[prev_slot, env], 0.0)
+        earlier = n < episode_start  # tokens of earlier episodes (cross-episode slicing only)
+        if self.masking != "none":
+            first = episode_start % L
+            frame_fill, state_fill = (self.frames[first, env], self.state[first, env])  # first_obs
+            if self.masking == "zeros":
+                frame_fill, state_fill = 0, 0.0
+            frames = np.where(earlier[..., None, None, None], frame_fill, frames)
+            state = np.where(earlier[..., None], state_fill, state)
+            prev_actions = np.where(earlier[..., None], 0.0, prev_actions)
+            prev_rewards = np.where(earlier, 0.0, prev_rewards)
+        frames = torch.as_tensor(frames, dtype=torch.uint8, device=self.device)  # uint8: the CNN scales them
+        return FrameWindow(frames, *(torch.as_tensor(x, dtype=torch.float32, device=self.device)
+                                     for x in (state, prev_actions, prev_rewards)))
+
+    def _starts(self, steps, env):
+        """First step of the window that trains (or acts at) each step, and the position of that step in it."""
+        episode_start = steps - self.episode_step[steps % self.capacity, env]
+        if self.slicing == "cross_episode":
+            first = steps - self.context_len + 1
+        else:  # within the episode: the policy acts on the steps seen so far
+            first = np.maximum(episode_start, steps - self.context_len + 1)
+        return first, episode_start
+
+    def acting_window(self):
+        """The context of the pending step of every env, and the position to read: the same rule as training."""
+        steps = np.full((self.num_envs, 1), self.t)
+        env = np.arange(self.num_envs)[:, None]
+        first, episode_start = self._starts(steps, env)
+        n = first + np.arange(self.context_len)
+        read_step = torch.as_tensor((steps - first)[:, 0], device=self.device)
+        return self._tokens(n, env, episode_start, shifted=False), read_step
+
+    def gather(self, steps, env):
+        """The training batch of steps (B,) of envs (B,): windows, next-step windows, targets and loss mask."""
+        steps, env = steps[:, None], env[:, None]
+        M, L = self.context_len, self.capacity
+        if self.slicing == "every_token":
+            first = steps
+            episode_start = steps - self.episode_step[steps % L, env]
+            n = first + np.arange(M)
+            trained = n  # a loss at every position of the episode, none past its end
+            in_episode = (n < self.t) & (n - self.episode_step[n % L, env] == episode_start)
+            read_step = None
+        else:
+            first, episode_start = self._starts(steps, env)
+            n = first + np.arange(M)
+            trained = steps
+            in_episode = np.ones_like(steps, dtype=bool)
+            read_step = torch.as_tensor((steps - first)[:, 0], device=self.device)
+        slot = trained % L
+
+        def tensor(x):  # zero where no loss is taken, so a batch never holds stale ring slots
+            return torch.as_tensor(np.where(in_episode.reshape(x.shape[:2] + (1,) * (x.ndim - 2)), x, 0),
+                                   dtype=torch.float32, device=self.device)
+
+        return SequenceBatch(
+            window=self._tokens(n, env, episode_start, shifted=False),
+            next_window=self._tokens(n + 1, env, episode_start, shifted=True),
+            read_step=read_step,
+            actions=tensor(self.actions[slot, env]),
+            rewards=tensor(self.rewards[slot, env]),
+            terminations=tensor(self.terminations[slot, env]),
+            loss_mask=tensor(in_episode),
+        )
+
+    def sample(self, batch_size):
+        """Uniform over stored steps that the slicing trains; within_episode rejects steps with a short history."""
+        lo, hi = self.oldest(), self.t  # steps lo..t-1 are complete, step t is the pending observation
+        if self.t >= self.capacity and self.slicing != "every_token":
+            lo += self.context_len - 1  # their windows must not reach overwritten steps
+        steps = np.empty(0, dtype=np.int64)
+        env = np.empty(0, dtype=np.int64)
+        for _ in range(1000):
+            s, e = self.rng.integers(lo, hi, size=batch_size), self.rng.integers(self.num_envs, size=batch_size)
+            if self.slicing == "within_episode":
+                keep = self.episode_step[s % self.capacity, e] >= self.context_len - 1
+                s, e = s[keep], e[keep]
+            steps, env = np.concatenate([steps, s]), np.concatenate([env, e])
+            if len(steps) >= batch_size:
+                return self.gather(steps[:batch_size], env[:batch_size])
+        raise RuntimeError(
+            f"within_episode slicing found no step with {self.context_len - 1} earlier steps in its episode: "
+            "episodes are shorter than --context-len; use a shorter context or cross_episode slicing"
+        )
+
+    def state_dict(self):
+        keys = sorted(self.final_obs)
+        return {
+            "frames": torch.from_numpy(self.frames),
+            "state": torch.from_numpy(self.state),
+            "actions": torch.from_numpy(self.actions),
+            "rewards": torch.from_numpy(self.rewards),
+            "terminations": torch.from_numpy(self.terminations),
+            "truncations": torch.from_numpy(self.truncations),
+            "episode_step": torch.from_numpy(self.episode_step),
+            "final_keys": torch.tensor(keys, dtype=torch.int64).reshape(-1, 2),
+            "final_frames": torch.from_numpy(np.stack([self.final_obs[k][0] for k in keys]) if keys
+                                             else self.frames[:0, 0]),
+            "final_state": torch.from_numpy(np.stack([self.final_obs[k][1] for k in keys]) if keys else self.state[:0, 0]),
+            "t": self.t,
+            "pending_episode_step": torch.from_numpy(self.pending_episode_step),
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, state):
+        for name in ("frames", "state", "actions", "rewards", "terminations", "truncations", "episode_step",
+                     "pending_episode_step"):
+            getattr(self, name)[...] = state[name].numpy()
+        keys = [tuple(k) for k in state["final_keys"].tolist()]
+        self.final_obs = {k: v for k, v in zip(keys, zip(state["final_frames"].numpy(), state["final_state"].numpy()))}
+        self.t = state["t"]
+        self.rng.bit_generator.state = state["rng"]
+
+
+def grad_norm(parameters):
+    grads = [p.grad.norm() for p in parameters if p.grad is not None]
+    return torch.linalg.vector_norm(torch.stack(grads)) if grads else torch.zeros(())
+
+
+def update_critic(agent, target, q_optimizer, batch, args, alpha):
+    """One soft Q step on a batch; returns what is logged (RQ2: the critic's gradient norms)."""
+    with torch.no_grad():
+        # the next action comes from the current policy, its value from the target critic
+        h_next_actor = agent.actor_backbone(batch.next_window, batch.read_step)
+        next_state_actions, next_state_log_pi, _ = agent.actor.get_action(h_next_actor)
+        h_next_critic = target.critic_backbone(batch.next_window, batch.read_step)
+        qf1_next_target = target.qf1(h_next_critic, next_state_actions)
+        qf2_next_target = target.qf2(h_next_critic, next_state_actions)
+        min_qf_next_target = torch.min(qf1_next_target, qf2_next_target) - alpha * next_state_log_pi
+        next_q_value = batch.rewards + (1 - batch.terminations) * args.gamma * min_qf_next_target
+
+    h = agent.critic_features(batch.window, batch.read_step)
+    qf1_a_values = agent.qf1(h, batch.actions)
+    qf2_a_values = agent.qf2(h, batch.actions)
+    denom = batch.loss_mask.sum().clamp(min=1.0)
+    qf1_loss = (((qf1_a_values - next_q_value) ** 2) * batch.loss_mask).sum() / denom
+    qf2_loss = (((qf2_a_values - next_q_value) ** 2) * batch.loss_mask).sum() / denom
+    qf_loss = qf1_loss + qf2_loss
+
+    # optimize the model; zero every grad so the norms below hold this loss's gradients only
+    agent.zero_grad(set_to_none=True)
+    qf_loss.backward()
+    stats = {
+        "grad_norm/critic_backbone": grad_norm(agent.critic_backbone.parameters()),
+        "grad_norm/critic": grad_norm(list(agent.qf1.parameters()) + list(agent.qf2.parameters())),
+    }
+    q_optimizer.step()
+    qf1_values = (qf1_a_values * batch.loss_mask).sum() / denom
+    qf2_values = (qf2_a_values * batch.loss_mask).sum() / denom
+    stats.update({"losses/qf1_values": qf1_values, "losses/qf2_values": qf2_values, "losses/qf1_loss": qf1_loss,
+                  "losses/qf2_loss": qf2_loss, "losses/qf_loss": qf_loss / 2.0})
+    return {k: v.detach() for k, v in stats.items()}
+
+
+def update_actor(agent, actor_optimizer, batch, alpha):
+    """One policy step: minimise alpha log pi - min(Q1, Q2)(h, pi(h)); returns what is logged (RQ2: the actor's
+    gradient norms) and the log-probabilities of its sampled actions, for the alpha step."""
+    h_actor = agent.actor_backbone(batch.window, batch.read_step)
+    if agent.sharing == "separate":
+        with torch.no_grad():  # the critic's backbone gets no update from the actor loss
+            h_critic = agent.critic_backbone(batch.window, batch.read_step)
+    else:
+        h_critic = h_actor.detach() if agent.sharing == "frozen" else h_actor
+    pi, log_pi, _ = agent.actor.get_action(h_actor)
+    min_qf_pi = torch.min(agent.qf1(h_critic, pi), agent.qf2(h_critic, pi))
+    actor_loss = ((alpha * log_pi - min_qf_pi) * batch.loss_mask).sum() / batch.loss_mask.sum().clamp(min=1.0)
+    agent.zero_grad(set_to_none=True)
+    actor_loss.backward()
+    stats = {
+        "grad_norm/actor_backbone": grad_norm(agent.actor_backbone.parameters()),
+        "grad_norm/actor": grad_norm(agent.actor.parameters()),
+    }
+    actor_optimizer.step()
+    stats["losses/actor_loss"] = actor_loss
+    return {k: v.detach() for k, v in stats.items()}, log_pi.detach()
+
+
+def update_alpha(log_alpha, a_optimizer, log_pi, loss_mask, target_entropy):
+    """One entropy-coefficient step: alpha falls while the policy's entropy (-log pi) is above the target, rises below."""
+    alpha_loss = (-log_alpha.exp() * (log_pi + target_entropy) * loss_mask).sum() / loss_mask.sum().clamp(min=1.0)
+    a_optimizer.zero_grad(set_to_none=True)
+    alpha_loss.backward()
+    a_optimizer.step()
+    return {"losses/alpha_loss": alpha_loss.detach()}
+
+
+def evaluate(agent, envs, args, device, seed):
+    """Deterministic policy on args.eval_episodes episodes of a fresh stream; returns, lengths, early rewards and
+    (success_once, success_at_end) per episode, NaN where the env reports no info["success"]."""
+    frame_shape, state_dim = obs_shapes(envs.single_observation_space)
+    act_dim = int(np.prod(envs.single_action_space.shape))
+    context = SequenceReplayBuffer(
+        (CONTEXT_LEN + 1) * envs.num_envs, envs.num_envs, frame_shape, state_dim, act_dim,
+        CONTEXT_LEN, SLICING, MASKING, device,
+    )
+    returns, lengths, early, success = [], [], [], []
+    rewards_so_far = [[] for _ in range(envs.num_envs)]
+    success_once = [False] * envs.num_envs
+    obs, _ = envs.reset(seed=seed)
+    context.observe(obs)
+    was_training = agent.training
+    agent.eval()
+    while len(returns) < args.eval_episodes:
+        window, read_step = context.acting_window()
+        with torch.no_grad():
+            actions = agent.act(window, read_step).cpu().numpy()
+        next_obs, rewards, terminations, truncations, infos = envs.step(actions)
+        context.add(actions, rewards, terminations, truncations, infos.get("final_obs"))
+        context.observe(next_obs)
+        for env in range(envs.num_envs):
+            rewards_so_far[env].append(float(rewards[env]))
+            done = terminations[env] or truncations[env]
+            info = infos["final_info"] if done else infos  # an ended episode's last info (the env was reset)
+            reports = "success" in info and bool(info["_success"][env])
+            success_once[env] = success_once[env] or (reports and bool(info["success"][env]))
+            if done:
+                ep = rewards_so_far[env]
+                returns.append(sum(ep))
+                lengths.append(len(ep))
+                early.append(ep[: args.early_steps] + [np.nan] * (args.early_steps - len(ep[: args.early_steps])))
+                success.append((success_once[env], bool(info["success"][env])) if reports else (np.nan, np.nan))
+                rewards_so_far[env] = []
+                success_once[env] = False
+    agent.train(was_training)
+    n = args.eval_episodes
+    return (np.array(returns[:n]), np.array(lengths[:n]), np.array(early[:n]).reshape(n, args.early_steps),
+            np.array(success[:n], dtype=np.float64))
+
+
+def save_checkpoint(path, agent, target, actor_optimizer, q_optimizer, log_alpha, a_optimizer, args, run_name,
+                    global_step, rb=None):
+    torch.save(
+        {
+            "args": asdict(args),
+            "run_name": run_name,
+            "global_step": global_step,
+            "agent": agent.state_dict(),
+            "target": target.state_dict(),
+            "actor_optimizer": actor_optimizer.state_dict(),
+            "q_optimizer": q_optimizer.state_dict(),
+            "log_alpha": log_alpha.detach().cpu(),
+            "a_optimizer": a_optimizer.state_dict(),
+            "torch_rng": torch.get_rng_state(),
+            "buffer": rb.state_dict() if rb is not None else None,
+        },
+        path,
+    )
+
+
+def load_checkpoint(path):
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+if __name__ == "__main__":
+    args = tyro.cli(Args)
+    cli_args = args
+    try:
+        check_args(args)
+        checkpoint = load_checkpoint(args.resume or args.eval_checkpoint) if (args.resume or args.eval_checkpoint) else None
+        if checkpoint is not None:  # the checkpoint's own arguments, so the networks match
+            args = replace(Args(**checkpoint["args"]), resume=cli_args.resume, eval_checkpoint=cli_args.eval_checkpoint)
+            if args.eval_checkpoint:
+                args = replace(args, eval_episodes=cli_args.eval_episodes, capture_video=cli_args.capture_video, cuda=cli_args.cuda)
+        check_env(args.env_id, args.control_mode, args.image_size, args.include_state)
+    except ValueError as e:
+        raise SystemExit(f"{os.path.basename(__file__)}: error: {e}")
+    run_name = checkpoint["run_name"] if args.resume else f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+
+    # TRY NOT TO MODIFY: seeding
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+
+    # env setup
+    envs = make_envs(args, args.num_envs, args.seed, args.capture_video and not args.eval_checkpoint, run_name)
+    eval_envs = make_envs(args, args.num_eval_envs, args.seed + 100_000, args.capture_video and bool(args.eval_checkpoint), run_name)
+
+    agent = ActorCritic(envs, args).to(device)
+    target = copy.deepcopy(agent)
+    q_optimizer = optim.Adam(agent.critic_parameters(), lr=args.learning_rate)
+    actor_optimizer = optim.Adam(agent.actor_parameters(), lr=args.learning_rate)
+    # the entropy coefficient alpha = exp(log_alpha), tuned toward the target entropy -act_dim with --autotune
+    target_entropy = -float(np.prod(envs.single_action_space.shape))
+    log_alpha = torch.full((1,), math.log(args.alpha), device=device, requires_grad=True)
+    a_optimizer = optim.Adam([log_alpha], lr=args.learning_rate)
+    if checkpoint is not None:
+        agent.load_state_dict(checkpoint["agent"])
+        target.load_state_dict(checkpoint["target"])
+
+    if args.eval_checkpoint:
+        returns, lengths, early, success = evaluate(agent, eval_envs, args, device, seed=args.seed + 100_000)
+        print(f"{args.eval_checkpoint}: eval/episodic_return {returns.mean():.2f} +- {returns.std():.2f} "
+              f"over {len(returns)} episodes (length {lengths.mean():.1f}); "
+              f"early rewards {np.round(np.nanmean(early, axis=0), 3).tolist()}"
+              + ("" if np.isnan(success).all() else
+                 f"; eval/success_once {np.nanmean(success[:, 0]):.3f}, eval/success_at_end {np.nanmean(success[:, 1]):.3f}"))
+        raise SystemExit(0)
+
+    if args.track:
+        import wandb
+
+        wandb.init(
+            project=args.wandb_project_name,
+            entity=args.wandb_entity,
+            sync_tensorboard=True,
+            config=vars(args),
+            name=run_name,
+            monitor_gym=True,
+            save_code=True,
+            resume="allow" if args.resume else None,
+        )
+    writer = SummaryWriter(f"runs/{run_name}")
+    writer.add_text(
+        "hyperparameters",
+        "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{key}|{value}|" for key, value in vars(args).items()])),
+    )
+
+    frame_shape, state_dim = obs_shapes(envs.single_observation_space)
+    act_dim = int(np.prod(envs.single_action_space.shape))
+    rb = SequenceReplayBuffer(
+        args.buffer_size, args.num_envs, frame_shape, state_dim, act_dim, CONTEXT_LEN, SLICING, MASKING,
+        device, args.seed,
+    )
+    start_iteration, updates_start = 0, args.learning_starts
+    if checkpoint is not None:
+        actor_optimizer.load_state_dict(checkpoint["actor_optimizer"])
+        q_optimizer.load_state_dict(checkpoint["q_optimizer"])
+        with torch.no_grad():
+            log_alpha.copy_(checkpoint["log_alpha"])
+        a_optimizer.load_state_dict(checkpoint["a_optimizer"])
+        torch.set_rng_state(checkpoint["torch_rng"])
+        if checkpoint["buffer"] is not None:
+            rb.load_state_dict(checkpoint["buffer"])
+            rb.end_episodes()
+        else:  # refill learning_starts steps, acting with the restored policy, before updating again
+            updates_start = checkpoint["global_step"] + args.learning_starts
+        start_iteration = checkpoint["global_step"] // args.num_envs
+        print(f"resumed {run_name} at step {checkpoint['global_step']} (replay buffer {'restored' if checkpoint['buffer'] is not None else 'empty'})")
+    print(f"replay buffer: {rb.bytes_per_transition():.0f} bytes per stored transition (each frame stored once, as uint8)")
+
+    alpha = log_alpha.detach().exp()
+    start_time = time.time()
+    last_progress, last_return = start_time, float("nan")
+    stats_sum, stats_count, n_updates, update_seconds, update_steps = {}, {}, 0, 0.0, 0
+    global_update, update_credit = 0, 0.0
+
+    # TRY NOT TO MODIFY: start the game
+    obs, _ = envs.reset(seed=args.seed + start_iteration)  # a resumed run does not replay the first episodes
+    rb.observe(obs)
+    num_iterations = args.total_timesteps // args.num_envs
+    for iteration in range(start_iteration, num_iterations):
+        global_step = (iteration + 1) * args.num_envs
+        # ALGO LOGIC: put action logic here
+        if global_step <= args.learning_starts:
+            actions = np.array([envs.single_action_space.sample() for _ in range(envs.num_envs)])
+        else:
+            with torch.no_grad():
+                actions = agent.act(*rb.acting_window(), sample=True).cpu().numpy()
+
+        # TRY NOT TO MODIFY: execute the game and log data.
+        next_obs, rewards, terminations, truncations, infos = envs.step(actions)
+
+        # TRY NOT TO MODIFY: record rewards for plotting purposes
+        if "final_info" in infos:
+            for i in np.flatnonzero(infos["final_info"]["_episode"]):
+                last_return = float(infos["final_info"]["episode"]["r"][i])
+                writer.add_scalar("charts/episodic_return", last_return, global_step)
+                writer.add_scalar("charts/episodic_length", infos["final_info"]["episode"]["l"][i], global_step)
+
+        # TRY NOT TO MODIFY: save data to reply buffer; the final observation of an ended episode goes with it
+        rb.add(actions, rewards, terminations, truncations, infos.get("final_obs"))
+        obs = next_obs
+        rb.observe(obs)
+
+        # ALGO LOGIC: training: the --utd updates this vector-env step earned (fractions carry over)
+        if global_step > updates_start:
+            update_start = time.time()
+            update_credit += args.num_envs * args.utd
+            for _ in range(int(update_credit)):
+                update_credit -= 1
+                data = rb.sample(args.batch_size)
+                logged = [update_critic(agent, target, q_optimizer, data, args, alpha)]
+                if global_update % args.policy_frequency == 0:  # delayed, then made up for by as many steps
+                    for _ in range(args.policy_frequency):
+                        actor_stats, log_pi = update_actor(agent, actor_optimizer, data, alpha)
+                        logged.append(actor_stats)
+                        if args.autotune:
+                            logged.append(update_alpha(log_alpha, a_optimizer, log_pi, data.loss_mask, target_entropy))
+                            alpha = log_alpha.detach().exp()
+                if global_update % args.target_network_frequency == 0:
+                    # update the target networks (backbones, CNNs included)
+                    with torch.no_grad():
+                        for param, target_param in zip(agent.parameters(), target.parameters()):
+                            target_param.data.mul_(1 - args.tau).add_(args.tau * param.data)
+                logged.append({"losses/alpha": alpha[0]})
+                for stats in logged:
+                    for k, v in stats.items():  # averaged over the updates of the log window that computed them
+                        stats_sum[k] = stats_sum.get(k, 0.0) + v
+                        stats_count[k] = stats_count.get(k, 0) + 1
+                n_updates += 1
+                global_update += 1
+            update_seconds += time.time() - update_start
+            update_steps += args.num_envs
+
+            if n_updates >= args.log_freq:
+                for k, v in stats_sum.items():
+                    writer.add_scalar(k, (v / stats_count[k]).item(), global_step)
+                sps = int((iteration + 1 - start_iteration) * args.num_envs / (time.time() - start_time))
+                writer.add_scalar("charts/SPS", sps, global_step)
+                writer.add_scalar("charts/update_time", update_seconds / update_steps, global_step)
+                stats_sum, stats_count, n_updates, update_seconds, update_steps = {}, {}, 0, 0.0, 0
+
+        if time.time() - last_progress > PROGRESS_SECONDS or iteration == num_iterations - 1:
+            last_progress = time.time()
+            sps = (iteration + 1 - start_iteration) * args.num_envs / (time.time() - start_time)
+            eta = (num_iterations - iteration - 1) * args.num_envs / max(sps, 1e-9)
+            print(f"step {global_step}/{args.total_timesteps} | SPS {sps:.0f} | ETA {eta / 60:.1f} min | last return {last_return:.1f}")
+
+        if (args.eval_freq > 0 and global_step % args.eval_freq < args.num_envs) or iteration == num_iterations - 1:
+            returns, lengths, early, success = evaluate(agent, eval_envs, args, device, seed=args.seed + 100_000)
+            writer.add_scalar("eval/episodic_return", returns.mean(), global_step)
+            writer.add_scalar("eval/episodic_length", lengths.mean(), global_step)
+            for k, r in enumerate(np.nanmean(early, axis=0) if len(early[0]) else []):
+                writer.add_scalar(f"eval/early_reward_{k:02d}", r, global_step)
+            if not np.isnan(success).all():  # a task that reports success
+                writer.add_scalar("eval/success_once", np.nanmean(success[:, 0]), global_step)
+                writer.add_scalar("eval/success_at_end", np.nanmean(success[:, 1]), global_step)
+            print(f"eval at step {global_step}: eval/episodic_return {returns.mean():.2f} +- {returns.std():.2f}")
+
+        if args.save_model and global_step % args.checkpoint_freq < args.num_envs:
+            save_checkpoint(f"runs/{run_name}/checkpoint.pt", agent, target, actor_optimizer, q_optimizer, log_alpha,
+                            a_optimizer, args, run_name, global_step, rb if args.save_buffer else None)
+
+    if args.save_model:
+        model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
+        save_checkpoint(model_path, agent, target, actor_optimizer, q_optimizer, log_alpha, a_optimizer, args, run_name,
+                        num_iterations * args.num_envs, rb if args.save_buffer else None)
+        print(f"model saved to {model_path}")
+
+    envs.close()
+    eval_envs.close()
+    writer.close()
