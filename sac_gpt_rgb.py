@@ -42,7 +42,7 @@ What differs from sac_gpt.py, and the choices the paper leaves open, made here:
   * --sim-backend physx_cpu (the default) runs one CPU simulator per env behind gymnasium's SyncVectorEnv;
     physx_cuda runs all --num-envs in one GPU simulator behind ManiSkill3's vector env, converted to the same numpy
     dict observations and SyncVectorEnv infos. Without an NVIDIA driver SAPIEN renders on a CPU Vulkan device
-    (scripts/install_maniskill.sh installs Mesa's lavapipe), at about 30 ms a 64x64 frame.
+    (scripts/install_maniskill.sh installs Mesa's lavapipe): about 25 env steps a second at 64x64 on one core.
   * --capture-video records env 0 (gymnasium's RecordVideo of ManiSkill's render camera) on physx_cpu, and
     ManiSkill's RecordEpisode (the batched envs tiled) on physx_cuda.
 """
