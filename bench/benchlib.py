@@ -1,6 +1,6 @@
-"""What the bench scripts share: running an agent as a logged subprocess, reading its tensorboard scalars, finding
-a finished run, mean +- standard error, and the provenance lines of a report. Not an agent: agents import nothing
-from here."""
+"""What the bench scripts share: running an agent as a logged subprocess, reading its tensorboard scalars (and one
+tag's (step, value) curve), finding a finished run, mean +- standard error, and the provenance lines of a report.
+Not an agent: agents import nothing from here."""
 
 import datetime
 import glob
@@ -21,6 +21,11 @@ def load_scalars(run_dir):
     acc = EventAccumulator(run_dir, size_guidance={"scalars": 0})
     acc.Reload()
     return {tag: [(e.wall_time, e.step, e.value) for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
+
+
+def curve(scalars, tag):
+    """[(step, value), ...] of one tag of load_scalars' result ([] if the run did not log it)."""
+    return [(step, value) for _, step, value in scalars.get(tag, [])]
 
 
 def find_run(work, prefix, last_step, tag="eval/episodic_return"):

@@ -13,18 +13,14 @@ and the raw curves into --out. The report covers every config of CONFIGS; one wi
 """
 
 import argparse
-import datetime
-import glob
 import json
 import math
 import os
-import platform
 import shlex
-import subprocess
 import sys
 
-BENCH = os.path.dirname(os.path.abspath(__file__))
-REPO = os.path.dirname(BENCH)
+from benchlib import BENCH, REPO, curve, find_run, load_scalars, mean_se, provenance, run_logged
+
 ENV_ID = "Pendulum-P-v1"
 TARGET = -250.0  # embed_concat_ctx10 must reach >= this on every seed
 OBS_ONLY_CEIL = -600.0  # obs_only_ctx1 should stay <= this (it cannot infer the velocity)
@@ -89,24 +85,9 @@ def final_step(config, steps):
     return steps // batch * batch
 
 
-def load_scalars(run_dir):
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    acc = EventAccumulator(run_dir, size_guidance={"scalars": 0})
-    acc.Reload()
-    tags = acc.Tags()["scalars"]
-    return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in tags}
-
-
-def find_run(work, config, seed, steps):
-    """The newest run dir of (config, seed) whose eval curve ends exactly at the final step of `steps`, else None."""
-    last = final_step(config, steps)
-    dirs = glob.glob(os.path.join(work, "runs", f"{ENV_ID}__{config}__{seed}__*"))
-    for d in sorted(dirs, key=lambda d: int(d.rsplit("__", 1)[1]), reverse=True):
-        evals = load_scalars(d).get("eval/episodic_return", [])
-        if evals and evals[-1][0] == last:
-            return d
-    return None
+def run_of(args, config, seed):
+    """The newest run folder of (config, seed) in --work whose eval curve ends at the run's final step, else None."""
+    return find_run(args.work, f"{ENV_ID}__{config}__{seed}", final_step(config, args.steps))
 
 
 def command_of(args, config, seed):
@@ -116,26 +97,6 @@ def command_of(args, config, seed):
     if c["off_policy"]:
         cmd += ["--learning-starts", str(args.learning_starts)]
     return cmd + c["flags"]
-
-
-def run_one(args, config, seed):
-    """Run one (config, seed) to the end; True if it exited 0."""
-    cmd = command_of(args, config, seed)
-    env = dict(os.environ, OMP_NUM_THREADS=str(args.threads))
-    log = os.path.join(args.work, "logs", f"{config}__{seed}__{args.steps}.log")
-    print(f"[run] {config} seed {seed}: {shlex.join(cmd)}\n      log: {log}", flush=True)
-    with open(log, "w") as f:
-        rc = subprocess.call(cmd, cwd=args.work, env=env, stdout=f, stderr=subprocess.STDOUT)
-    if rc != 0:
-        print(f"[run] {config} seed {seed} FAILED (exit {rc}), see {log}", flush=True)
-    return rc == 0
-
-
-def mean_se(xs):
-    n = len(xs)
-    m = sum(xs) / n
-    se = math.sqrt(sum((x - m) ** 2 for x in xs) / (n - 1) / n) if n > 1 else float("nan")
-    return m, se
 
 
 def fmt(m, se):
@@ -156,32 +117,32 @@ def main():
     if not args.report_only:
         for config in args.configs:
             for seed in args.seeds:
-                done = find_run(args.work, config, seed, args.steps)
+                done = run_of(args, config, seed)
                 if done:
                     print(f"[skip] {config} seed {seed}: {done} already reaches step "
                           f"{final_step(config, args.steps)}", flush=True)
-                elif not run_one(args, config, seed):
-                    failed.append(f"{config} seed {seed}")
+                else:
+                    log = os.path.join(args.work, "logs", f"{config}__{seed}__{args.steps}.log")
+                    if not run_logged(command_of(args, config, seed), args.work, log, args.threads):
+                        failed.append(f"{config} seed {seed}")
 
     # collect every config's finished runs
     raw = {}
     for config in CONFIGS:
         raw[config] = {}
         for seed in args.seeds:
-            d = find_run(args.work, config, seed, args.steps)
+            d = run_of(args, config, seed)
             if d is None:
                 print(f"[report] {config} seed {seed}: no run reaching step {final_step(config, args.steps)}, left out")
                 continue
             s = load_scalars(d)
-            evals = s.get("eval/episodic_return", [])
-            ut, sps = s.get("charts/update_time", []), s.get("charts/SPS", [])
+            evals = curve(s, "eval/episodic_return")
+            ut, sps = curve(s, "charts/update_time"), curve(s, "charts/SPS")
             raw[config][seed] = {
                 "run_dir": d, "eval": evals, "update_time": ut, "sps": sps,
                 "final": evals[-1][1], "best": max(v for _, v in evals),
                 "mean_update_time": mean([v for _, v in ut]), "mean_sps": mean([v for _, v in sps]),
             }
-
-    import torch
 
     summary = {}
     for config, runs in raw.items():
@@ -203,7 +164,8 @@ def main():
                 s["target"] += f" (only {n}/{len(args.seeds)} seeds)"
         summary[config] = s
 
-    now = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+    prov = provenance(command, args.threads)
+    now = next(line for line in prov if line.startswith("- date: ")).removeprefix("- date: ")  # the json's date
     lines = [f"# Memory agents on {ENV_ID}, {args.steps} steps", "",
              f"Every run: `--env-id {ENV_ID} --seed S --exp-name CONFIG --total-timesteps {args.steps}` "
              f"(+ `--learning-starts {args.learning_starts}` for the off-policy agents) and the config's flags below; "
@@ -239,9 +201,7 @@ def main():
                   "(mean +- s.e.)", ""]
     lines += ["## Target", ""] + [f"- {s['target']}" for s in summary.values() if "target" in s]
     lines += ["- the other configs have no target: they are reported for comparison", ""]
-    lines += ["## Provenance", "", f"- command: `{command}`",
-              f"- machine: {platform.platform()}, {os.cpu_count()} CPUs, torch {torch.__version__}, "
-              f"OMP_NUM_THREADS={args.threads}", f"- date: {now}", ""]
+    lines += prov
     md = os.path.join(args.out, "pendulum_pomdp.md")
     with open(md, "w") as f:
         f.write("\n".join(lines))

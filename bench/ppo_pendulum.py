@@ -15,18 +15,14 @@ raw curves into --out.
 """
 
 import argparse
-import datetime
-import glob
 import json
 import math
 import os
-import platform
 import shlex
-import subprocess
 import sys
 
-BENCH = os.path.dirname(os.path.abspath(__file__))
-REPO = os.path.dirname(BENCH)
+from benchlib import BENCH, REPO, curve, find_run, load_scalars, mean_se, provenance, run_logged
+
 SCRIPT = os.path.join(REPO, "ppo_gpt.py")
 EXP_NAME = "ppo_gpt_small"
 ROLLOUT = 2048  # --num-envs 1 x --num-steps 2048, the paper's batch: runs end at a multiple of it
@@ -57,39 +53,13 @@ def parse():
     return args
 
 
-def load_scalars(run_dir):
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    acc = EventAccumulator(run_dir, size_guidance={"scalars": 0})
-    acc.Reload()
-    tags = acc.Tags()["scalars"]
-    return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in tags}
-
-
-def find_run(args, seed):
-    """The newest run dir of this seed whose eval curve ends exactly at args.steps, else None."""
-    dirs = glob.glob(os.path.join(args.work, "runs", f"{args.env_id}__{EXP_NAME}__{seed}__*"))
-    for d in sorted(dirs, key=lambda d: int(d.rsplit("__", 1)[1]), reverse=True):
-        evals = load_scalars(d).get("eval/episodic_return", [])
-        if evals and evals[-1][0] == args.steps:
-            return d
-    return None
+def prefix(args, seed):
+    return f"{args.env_id}__{EXP_NAME}__{seed}"
 
 
 def command(args, seed):
     return [sys.executable, SCRIPT, "--env-id", args.env_id, "--seed", str(seed), "--exp-name", EXP_NAME,
             "--total-timesteps", str(args.steps), "--no-cuda"] + SMALL + args.eval
-
-
-def run_one(args, seed):
-    cmd = command(args, seed)
-    env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), MKL_NUM_THREADS=str(args.threads))
-    log = os.path.join(args.work, "logs", f"{args.env_id}__{EXP_NAME}__{seed}__{args.steps}.log")
-    print(f"[run] seed {seed}: {shlex.join(cmd)}\n      log: {log}", flush=True)
-    with open(log, "w") as f:
-        rc = subprocess.call(cmd, cwd=args.work, env=env, stdout=f, stderr=subprocess.STDOUT)
-    if rc != 0:
-        print(f"[run] seed {seed} FAILED (exit {rc}), see {log}", flush=True)
 
 
 def random_policy_returns(env_id, episodes):
@@ -111,13 +81,6 @@ def random_policy_returns(env_id, episodes):
     return returns
 
 
-def mean_se(xs):
-    n = len(xs)
-    m = sum(xs) / n
-    se = math.sqrt(sum((x - m) ** 2 for x in xs) / (n - 1) / n) if n > 1 else float("nan")
-    return m, se
-
-
 def main():
     args = parse()
     made_by = shlex.join([sys.executable, os.path.abspath(sys.argv[0])] + sys.argv[1:])
@@ -126,29 +89,30 @@ def main():
 
     if not args.report_only:
         for seed in args.seeds:  # one training process at a time
-            done = find_run(args, seed)
+            done = find_run(args.work, prefix(args, seed), args.steps)
             if done:
                 print(f"[skip] seed {seed}: {done} already reaches step {args.steps}", flush=True)
             else:
-                run_one(args, seed)
+                run_logged(command(args, seed), args.work,
+                           os.path.join(args.work, "logs", f"{prefix(args, seed)}__{args.steps}.log"), args.threads)
 
     # collect
     runs = {}
     for seed in args.seeds:
-        d = find_run(args, seed)
+        d = find_run(args.work, prefix(args, seed), args.steps)
         if d is None:
             print(f"[report] seed {seed}: no run reaching step {args.steps}, left out")
             continue
         s = load_scalars(d)
-        runs[seed] = {"run_dir": d, "eval": s.get("eval/episodic_return", []),
-                      "update_time": s.get("charts/update_time", []), "sps": s.get("charts/SPS", [])}
+        runs[seed] = {"run_dir": d, "eval": curve(s, "eval/episodic_return"),
+                      "update_time": curve(s, "charts/update_time"), "sps": curve(s, "charts/SPS")}
     random_returns = random_policy_returns(args.env_id, RANDOM_EPISODES)
     random_mean, random_se = mean_se(random_returns)
 
-    import torch
-
     target = TARGETS[args.env_id]
-    now = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+    prov = provenance(made_by, args.threads)
+    prov.insert(3, f"- each run: `{shlex.join(command(args, 'SEED'))}` (cwd {args.work})")  # after the command
+    now = next(line for line in prov if line.startswith("- date: ")).removeprefix("- date: ")  # the json's date
     lines = [f"# ppo_gpt.py on {args.env_id}, {args.steps} steps, small size", "",
              f"Flags: `{' '.join(SMALL + args.eval)} --total-timesteps {args.steps}` "
              "(everything else the paper's PPO defaults: batch 2048, 32 minibatches, 10 epochs, lr 3e-4 annealed)", "",
@@ -175,10 +139,7 @@ def main():
     mlp = os.path.join(REPO, "baselines", "ppo_mlp.py")
     lines += ["", "## Target", "", f"- {verdict}",
               f"- ppo-mlp at the same budget: {'not run by this script yet' if os.path.exists(mlp) else 'baselines/ppo_mlp.py does not exist yet'}",
-              "", "## Provenance", "", f"- command: `{made_by}`",
-              f"- each run: `{shlex.join(command(args, 'SEED'))}` (cwd {args.work})",
-              f"- machine: {platform.platform()}, {os.cpu_count()} CPUs, torch {torch.__version__}, "
-              f"OMP_NUM_THREADS={args.threads}", f"- date: {now}", ""]
+              "", *prov]
     md = os.path.join(args.out, "ppo_pendulum.md")
     with open(md, "w") as f:
         f.write("\n".join(lines))

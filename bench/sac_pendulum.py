@@ -13,17 +13,13 @@ PASS/FAIL, the command, machine and date) and sac_pendulum.png (mean +- s.e. eva
 """
 
 import argparse
-import datetime
-import glob
 import math
 import os
-import platform
 import shlex
-import subprocess
 import sys
 
-BENCH = os.path.dirname(os.path.abspath(__file__))
-REPO = os.path.dirname(BENCH)
+from benchlib import BENCH, REPO, find_run, load_scalars, mean_se, provenance, run_logged
+
 SCRIPT = os.path.join(REPO, "sac_gpt.py")
 ENV_ID = "Pendulum-v1"
 EXP_NAME = "sac_gpt_pendulum"
@@ -52,49 +48,8 @@ def run_flags(args, seed):
             "--learning-starts", str(args.learning_starts)]
 
 
-def load_scalars(run_dir):
-    """{tag: [(wall_time, step, value), ...]} of a run's event files."""
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    acc = EventAccumulator(run_dir, size_guidance={"scalars": 0})
-    acc.Reload()
-    return {tag: [(e.wall_time, e.step, e.value) for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
-
-
-def find_run(work, seed, steps):
-    """The newest run folder of this seed whose eval curve ends exactly at `steps`, else None."""
-    dirs = glob.glob(os.path.join(work, "runs", f"{ENV_ID}__{EXP_NAME}__{seed}__*"))
-    for d in sorted(dirs, key=lambda d: int(d.rsplit("__", 1)[1]), reverse=True):
-        evals = load_scalars(d).get("eval/episodic_return", [])
-        if evals and evals[-1][1] == steps:
-            return d
-    return None
-
-
-def run_one(args, seed):
-    cmd = [sys.executable, SCRIPT, *run_flags(args, seed)]
-    env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), MKL_NUM_THREADS=str(args.threads))
-    log = os.path.join(args.work, "logs", f"{EXP_NAME}__{seed}__{args.steps}.log")
-    print(f"[run] seed {seed}: {shlex.join(cmd)}\n      log: {log}", flush=True)
-    with open(log, "w") as f:
-        rc = subprocess.call(cmd, cwd=args.work, env=env, stdout=f, stderr=subprocess.STDOUT)
-    if rc != 0:
-        print(f"[run] seed {seed} FAILED (exit {rc}), see {log}", flush=True)
-
-
-def mean_se(xs):
-    n = len(xs)
-    m = sum(xs) / n
-    se = math.sqrt(sum((x - m) ** 2 for x in xs) / (n - 1) / n) if n > 1 else float("nan")
-    return m, se
-
-
-def cpu_model():
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.processor() or "unknown CPU"
+def prefix(seed):
+    return f"{ENV_ID}__{EXP_NAME}__{seed}"
 
 
 def main():
@@ -105,15 +60,16 @@ def main():
 
     if not args.report_only:
         for seed in args.seeds:
-            done = find_run(args.work, seed, args.steps)
+            done = find_run(args.work, prefix(seed), args.steps)
             if done:
                 print(f"[skip] seed {seed}: {done} already reaches step {args.steps}", flush=True)
             else:
-                run_one(args, seed)
+                run_logged([sys.executable, SCRIPT, *run_flags(args, seed)], args.work,
+                           os.path.join(args.work, "logs", f"{EXP_NAME}__{seed}__{args.steps}.log"), args.threads)
 
     runs = {}
     for seed in args.seeds:
-        d = find_run(args.work, seed, args.steps)
+        d = find_run(args.work, prefix(seed), args.steps)
         if d is None:
             print(f"[report] seed {seed}: no run reaching step {args.steps}, left out")
             continue
@@ -131,9 +87,6 @@ def main():
             "minutes": (max(walls) - min(walls)) / 60,
         }
 
-    import torch
-
-    now = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
     lines = [f"# sac_gpt.py on {ENV_ID}, {args.steps} steps, {len(args.seeds)} seed(s)", "",
              f"Flags of each run: `{' '.join(run_flags(args, '<seed>'))}` (the rest are sac_gpt.py's defaults).", "",
              "| seed | final eval return | best eval return | charts/update_time (s per env step, mean) "
@@ -161,11 +114,7 @@ def main():
         verdict = "FAIL: no run finished"
     if not complete:
         verdict += f" (only {len(runs)}/{len(args.seeds)} seeds finished)"
-    lines += ["", "## Target", "", f"- {verdict}",
-              "", "## Provenance", "", f"- command: `{command}`",
-              f"- machine: {cpu_model()}, {os.cpu_count()} CPUs, {platform.platform()}, Python {platform.python_version()}, "
-              f"torch {torch.__version__}, OMP_NUM_THREADS={args.threads}, one run at a time",
-              f"- date: {now}", ""]
+    lines += ["", "## Target", "", f"- {verdict}", "", *provenance(command, args.threads)]
     md = os.path.join(args.out, "sac_pendulum.md")
     with open(md, "w") as f:
         f.write("\n".join(lines))
