@@ -21,7 +21,7 @@ import os
 import shlex
 import sys
 
-from benchlib import BENCH, REPO, find_run, load_scalars, mean_se, provenance, run_logged
+from benchlib import BENCH, REPO, curve, find_run, load_scalars, mean_se, provenance, run_logged
 
 SCRIPT = os.path.join(REPO, "sac_gpt.py")
 ENV_ID = "PushCube-v1"
@@ -46,10 +46,6 @@ def parse():
 def run_flags(args, seed):
     return [*FLAGS, "--seed", str(seed), "--exp-name", EXP_NAME, "--total-timesteps", str(args.steps),
             "--learning-starts", str(args.learning_starts)]
-
-
-def curve(scalars, tag):
-    return [(step, v) for _, step, v in scalars.get(tag, [])]
 
 
 def main():
