@@ -194,7 +194,8 @@ def is_maniskill(env_id):
     except ImportError as e:
         raise ValueError(
             f"unknown env id {env_id!r}: not a gymnasium or MuJoCo-POMDP id (e.g. HalfCheetah-v4, Pendulum-P-v1), and "
-            f"ManiSkill3 ids (e.g. PickCube-v1) need mani_skill ({e}): run scripts/install_maniskill.sh (requirements-maniskill.txt and a Vulkan device)"
+            f"ManiSkill3 ids (e.g. PickCube-v1) need mani_skill ({e}): run scripts/install_maniskill.sh "
+            f"(requirements-maniskill.txt and a Vulkan device)"
         ) from None
     return env_id in REGISTERED_ENVS
 
@@ -281,8 +282,8 @@ class ManiSkillBatchedEnvs:
             for env in np.flatnonzero(done):
                 out["final_obs"][env] = {key: value[env] for key, value in final_obs.items()}
             out["_final_obs"] = done
-            out["final_info"] = {"episode": {"r": self.numpy(episode["return"]), "l": self.numpy(episode["episode_len"])},
-                                 "_episode": done}
+            returns, lengths = self.numpy(episode["return"]), self.numpy(episode["episode_len"])
+            out["final_info"] = {"episode": {"r": returns, "l": lengths}, "_episode": done}
             if "success" in final:
                 out["final_info"]["success"], out["final_info"]["_success"] = self.numpy(final["success"]), done
         return (self.numpy_obs(obs), self.numpy(rewards).astype(np.float32),
@@ -1002,7 +1003,9 @@ if __name__ == "__main__":
         if checkpoint is not None:  # the checkpoint's own arguments, so the networks match
             args = replace(Args(**checkpoint["args"]), resume=cli_args.resume, eval_checkpoint=cli_args.eval_checkpoint)
             if args.eval_checkpoint:
-                args = replace(args, eval_episodes=cli_args.eval_episodes, capture_video=cli_args.capture_video, cuda=cli_args.cuda)
+                # evaluate where this command runs: its episodes, envs, simulator, video and device
+                args = replace(args, eval_episodes=cli_args.eval_episodes, num_eval_envs=cli_args.num_eval_envs,
+                               sim_backend=cli_args.sim_backend, capture_video=cli_args.capture_video, cuda=cli_args.cuda)
         check_env(args.env_id, args.control_mode, args.image_size, args.include_state)
     except ValueError as e:
         raise SystemExit(f"{os.path.basename(__file__)}: error: {e}")
@@ -1018,7 +1021,8 @@ if __name__ == "__main__":
 
     # env setup
     envs = make_envs(args, args.num_envs, args.seed, args.capture_video and not args.eval_checkpoint, run_name)
-    eval_envs = make_envs(args, args.num_eval_envs, args.seed + 100_000, args.capture_video and bool(args.eval_checkpoint), run_name)
+    eval_envs = make_envs(args, args.num_eval_envs, args.seed + 100_000, args.capture_video and bool(args.eval_checkpoint),
+                          run_name)
 
     agent = ActorCritic(envs, args).to(device)
     target = copy.deepcopy(agent)

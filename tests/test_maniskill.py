@@ -231,13 +231,16 @@ def test_pushcube_state_run_reaches_update_eval_with_success_and_checkpoint(push
     assert model["q_optimizer"]["state"][0]["step"] == 100
 
 
-def test_eval_checkpoint_reports_success(pushcube, tmp_path):
+def test_eval_checkpoint_reports_success_on_this_machines_simulator(pushcube, tmp_path):
     res, cwd = pushcube("sac_gpt")
     assert res.returncode == 0, res.describe()
-    model = os.path.join(only_run_dir(cwd), "sac_gpt.cleanrl_model")
-    ev = run([SCRIPTS["sac_gpt"], "--eval-checkpoint", model, "--eval-episodes", "2", "--no-cuda"], tmp_path)
+    model = torch.load(os.path.join(only_run_dir(cwd), "sac_gpt.cleanrl_model"), map_location="cpu", weights_only=True)
+    model["args"]["sim_backend"] = "physx_cuda"  # as if trained on a GPU: evaluation runs where the command runs
+    torch.save(model, tmp_path / "gpu_trained.pt")
+    ev = run([SCRIPTS["sac_gpt"], "--eval-checkpoint", str(tmp_path / "gpu_trained.pt"), "--eval-episodes", "3",
+              "--num-eval-envs", "3", "--no-cuda"], tmp_path)
     assert ev.returncode == 0, ev.describe()
-    assert re.search(r"over 2 episodes \(length 50\.0\).*eval/success_once [\d.]+, eval/success_at_end [\d.]+",
+    assert re.search(r"over 3 episodes \(length 50\.0\).*eval/success_once [\d.]+, eval/success_at_end [\d.]+",
                      ev.stdout), ev.describe()
     assert not os.path.exists(tmp_path / "runs")
 
