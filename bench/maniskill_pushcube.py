@@ -12,7 +12,8 @@ writes maniskill_pushcube.md (per-seed table, the success curve, the command, ma
 maniskill_pushcube.png (eval/success_once and eval/success_at_end, mean +- s.e. over seeds) into --out.
 Needs ManiSkill3 (scripts/install_maniskill.sh).
 
-    .venv/bin/python bench/maniskill_pushcube.py                  # seed 1, 40k env steps (about 20 minutes)
+    .venv/bin/python bench/maniskill_pushcube.py                  # seeds 1 2 3, 40k env steps (about 20 minutes each)
+    .venv/bin/python bench/maniskill_pushcube.py --seeds 2        # one seed (two such commands at once use both cores)
     .venv/bin/python bench/maniskill_pushcube.py --report-only    # rebuild the report from existing logs
 """
 
@@ -33,7 +34,7 @@ FLAGS = ["--env-id", ENV_ID, "--control-mode", "pd_ee_delta_pos", "--num-envs", 
 
 def parse():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--seeds", type=int, nargs="+", default=[1])
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     p.add_argument("--steps", type=int, default=40000, help="--total-timesteps of each run")
     p.add_argument("--learning-starts", type=int, default=2000)
     p.add_argument("--threads", type=int, default=1, help="OMP_NUM_THREADS of each run")
@@ -88,6 +89,11 @@ def main():
         lines.append(f"| {seed} | {r['once'][-1][1]:.3f} | {r['end'][-1][1]:.3f} | {max(v for _, v in r['once']):.3f} "
                      f"| {r['ret'][-1][1]:.2f} | {r['update_time']:.4f} | {r['sps']:.0f} | {r['minutes']:.1f} |")
     if runs:
+        lines.append("")
+        for key, name in (("once", "success_once"), ("end", "success_at_end")):
+            m, se = mean_se([r[key][-1][1] for r in runs.values()])
+            lines.append(f"- final {name}: **{m:.3f}" + ("" if se != se else f" +- {se:.3f}") +
+                         f"** (mean +- s.e. over {len(runs)} seed(s))")
         steps = sorted(set.intersection(*[{s for s, _ in r["once"]} for r in runs.values()]))
         lines += ["", "## Success curve (mean over seeds)", "", "| env step | success_once | success_at_end | eval return |",
                   "|---|---|---|---|"]
