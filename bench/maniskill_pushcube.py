@@ -7,14 +7,19 @@ the paper's d_model 256 and batch 1024 take about 0.47 s per update on one threa
 4 training envs, and the end-effector controller pd_ee_delta_pos. Evaluation: 16 episodes on 4 envs every 2000 steps,
 logging eval/success_once and eval/success_at_end.
 
+--agent sac_cnn runs baselines/sac_cnn.py on PushCube-v1's camera instead (32x32 RGB frames with the state vector,
+batch 128, 30k steps: rendering on the CPU Vulkan device, about 30 ms a frame, sets that budget), and --agent
+sac_gpt_rgb sac_gpt_rgb.py with the same images and sac_gpt.py's narrower transformer.
+
 Runs each seed as a subprocess (cwd = --work), skipping seeds whose event file already reaches the final step, then
 writes maniskill_pushcube.md (per-seed table, the success curve, the command, machine and date) and
-maniskill_pushcube.png (eval/success_once and eval/success_at_end, mean +- s.e. over seeds) into --out.
-Needs ManiSkill3 (scripts/install_maniskill.sh).
+maniskill_pushcube.png (eval/success_once and eval/success_at_end, mean +- s.e. over seeds) into --out; for an RGB
+agent maniskill_pushcube_<agent>.{md,png}. Needs ManiSkill3 (scripts/install_maniskill.sh).
 
     .venv/bin/python bench/maniskill_pushcube.py                  # seeds 1 2 3, 40k env steps (about 20 minutes each)
     .venv/bin/python bench/maniskill_pushcube.py --seeds 2        # one seed (two such commands at once use both cores)
     .venv/bin/python bench/maniskill_pushcube.py --report-only    # rebuild the report from existing logs
+    .venv/bin/python bench/maniskill_pushcube.py --agent sac_cnn --seeds 1 --steps 30000
 """
 
 import argparse
@@ -24,16 +29,20 @@ import sys
 
 from benchlib import BENCH, REPO, curve, find_run, load_scalars, mean_se, provenance, run_logged
 
-SCRIPT = os.path.join(REPO, "sac_gpt.py")
 ENV_ID = "PushCube-v1"
-EXP_NAME = "sac_gpt_pushcube"
-FLAGS = ["--env-id", ENV_ID, "--control-mode", "pd_ee_delta_pos", "--num-envs", "4", "--d-model", "128",
-         "--d-ff", "256", "--batch-size", "256", "--utd", "0.5", "--eval-freq", "2000", "--eval-episodes", "16",
-         "--num-eval-envs", "4", "--no-cuda"]
+COMMON = ["--env-id", ENV_ID, "--control-mode", "pd_ee_delta_pos", "--num-envs", "4", "--utd", "0.5",
+          "--eval-freq", "2000", "--eval-episodes", "16", "--num-eval-envs", "4", "--no-cuda"]
+GPT, RGB = ["--d-model", "128", "--d-ff", "256"], ["--image-size", "32", "--batch-size", "128"]
+AGENTS = {  # name: (script, its flags, report name)
+    "sac_gpt": ("sac_gpt.py", COMMON + GPT + ["--batch-size", "256"], "maniskill_pushcube"),
+    "sac_cnn": ("baselines/sac_cnn.py", COMMON + RGB, "maniskill_pushcube_sac_cnn"),
+    "sac_gpt_rgb": ("sac_gpt_rgb.py", COMMON + RGB + GPT, "maniskill_pushcube_sac_gpt_rgb"),
+}
 
 
 def parse():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--agent", choices=list(AGENTS), default="sac_gpt")
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     p.add_argument("--steps", type=int, default=40000, help="--total-timesteps of each run")
     p.add_argument("--learning-starts", type=int, default=2000)
@@ -45,15 +54,17 @@ def parse():
 
 
 def run_flags(args, seed):
-    return [*FLAGS, "--seed", str(seed), "--exp-name", EXP_NAME, "--total-timesteps", str(args.steps),
-            "--learning-starts", str(args.learning_starts)]
+    return [*AGENTS[args.agent][1], "--seed", str(seed), "--exp-name", f"{args.agent}_pushcube",
+            "--total-timesteps", str(args.steps), "--learning-starts", str(args.learning_starts)]
 
 
 def main():
     args = parse()
     command = shlex.join([sys.executable, os.path.abspath(sys.argv[0])] + sys.argv[1:])
     os.makedirs(args.out, exist_ok=True)
-    prefix = lambda seed: f"{ENV_ID}__{EXP_NAME}__{seed}"  # noqa: E731
+    script, _, report = AGENTS[args.agent]
+    exp_name = f"{args.agent}_pushcube"
+    prefix = lambda seed: f"{ENV_ID}__{exp_name}__{seed}"  # noqa: E731
 
     if not args.report_only:
         for seed in args.seeds:
@@ -61,8 +72,8 @@ def main():
             if done:
                 print(f"[skip] seed {seed}: {done} already reaches step {args.steps}", flush=True)
             else:
-                run_logged([sys.executable, SCRIPT, *run_flags(args, seed)], args.work,
-                           os.path.join(args.work, "logs", f"{EXP_NAME}__{seed}__{args.steps}.log"), args.threads)
+                run_logged([sys.executable, os.path.join(REPO, script), *run_flags(args, seed)], args.work,
+                           os.path.join(args.work, "logs", f"{exp_name}__{seed}__{args.steps}.log"), args.threads)
 
     runs = {}
     for seed in args.seeds:
@@ -79,9 +90,10 @@ def main():
                       "update_time": sum(update_time) / len(update_time) if update_time else float("nan"),
                       "minutes": (max(walls) - min(walls)) / 60}
 
-    lines = [f"# sac_gpt.py on ManiSkill3 {ENV_ID} (state, CPU simulator), {args.steps} env steps", "",
-             f"Flags of each run: `{' '.join(run_flags(args, '<seed>'))}`; the rest are sac_gpt.py's defaults "
-             "(the paper's SAC-GPT settings).", "",
+    observed = "state" if args.agent == "sac_gpt" else "RGB + state"
+    lines = [f"# {script} on ManiSkill3 {ENV_ID} ({observed}, CPU simulator), {args.steps} env steps", "",
+             f"Flags of each run: `{' '.join(run_flags(args, '<seed>'))}`; the rest are {script}'s defaults "
+             "(the paper's SAC settings).", "",
              "| seed | final success_once | final success_at_end | best success_once | final eval return "
              "| charts/update_time (s per env step) | SPS (whole run) | wall time (min) |",
              "|---|---|---|---|---|---|---|---|"]
@@ -103,7 +115,7 @@ def main():
         first = next((step for step in steps if mean_se([dict(r["once"])[step] for r in runs.values()])[0] >= 0.9), None)
         lines += ["", f"- success_once first reaches 0.9 at step {first}" if first else "- success_once never reaches 0.9"]
     lines += ["", *provenance(command, args.threads)]
-    md = os.path.join(args.out, "maniskill_pushcube.md")
+    md = os.path.join(args.out, f"{report}.md")
     with open(md, "w") as f:
         f.write("\n".join(lines))
 
@@ -125,13 +137,13 @@ def main():
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel("env steps")
     ax.set_ylabel("success rate (16 eval episodes)")
-    ax.set_title(f"sac_gpt.py on {ENV_ID} (state, CPU): mean +- s.e. over seeds")
+    ax.set_title(f"{script} on {ENV_ID} ({observed}, CPU): mean +- s.e. over seeds")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(os.path.join(args.out, "maniskill_pushcube.png"), dpi=120)
+    fig.savefig(os.path.join(args.out, f"{report}.png"), dpi=120)
 
     print(open(md).read())
-    print(f"wrote {args.out}/maniskill_pushcube.{{md,png}}")
+    print(f"wrote {args.out}/{report}.{{md,png}}")
 
 
 if __name__ == "__main__":
