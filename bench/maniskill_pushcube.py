@@ -8,8 +8,10 @@ the paper's d_model 256 and batch 1024 take about 0.47 s per update on one threa
 logging eval/success_once and eval/success_at_end.
 
 --agent sac_cnn runs baselines/sac_cnn.py on PushCube-v1's camera instead (32x32 RGB frames with the state vector,
-batch 128, 30k steps: rendering on the CPU Vulkan device, about 30 ms a frame, sets that budget), and --agent
-sac_gpt_rgb sac_gpt_rgb.py with the same images and sac_gpt.py's narrower transformer.
+batch 128), and --agent sac_gpt_rgb sac_gpt_rgb.py with the same images and sac_gpt.py's narrower transformer. On
+one CPU thread these are slow: sac_cnn.py ran at about 5 env steps a second once updates began (two updates of 128
+windows through the CNNs per 4-env step, plus about 30 ms per rendered frame), so 30k steps take about 1.5 hours;
+pass --steps to fit the time you have.
 
 Runs each seed as a subprocess (cwd = --work), skipping seeds whose event file already reaches the final step, then
 writes maniskill_pushcube.md (per-seed table, the success curve, the command, machine and date) and
@@ -19,7 +21,7 @@ agent maniskill_pushcube_<agent>.{md,png}. Needs ManiSkill3 (scripts/install_man
     .venv/bin/python bench/maniskill_pushcube.py                  # seeds 1 2 3, 40k env steps (about 20 minutes each)
     .venv/bin/python bench/maniskill_pushcube.py --seeds 2        # one seed (two such commands at once use both cores)
     .venv/bin/python bench/maniskill_pushcube.py --report-only    # rebuild the report from existing logs
-    .venv/bin/python bench/maniskill_pushcube.py --agent sac_cnn --seeds 1 --steps 30000
+    .venv/bin/python bench/maniskill_pushcube.py --agent sac_cnn --seeds 1 --steps 30000   # about 1.5 hours
 """
 
 import argparse
