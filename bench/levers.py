@@ -13,6 +13,7 @@ sizes with HalfCheetah's shapes (obs 17, action 6, batch 256):
   attention  the attention of the block that computes only the read token (1 query over the context's 10 keys, 19
              under interleaved conditioning; 4 heads of 32), forward and backward: torch's scaled_dot_product_attention
              (what Attention uses) against the matmul-softmax-matmul it computes and a broadcast-and-sum form.
+Then a torch.profiler table of td3_gpt.py's eager update (--profile-steps env steps; 0 skips it): where its time goes.
 Writes bench/results/levers.{md,json}.
 
     python bench/levers.py                                   # about 2 minutes
@@ -228,6 +229,20 @@ def check_twin(args, rb):
         raise AssertionError("the twin-Q network does not reproduce qf1 and qf2")
 
 
+def profile_table(update, steps):
+    """torch.profiler's table of update's ops over steps calls, by self time, with the total per call in ms."""
+    from torch.profiler import ProfilerActivity, profile
+
+    for i in range(5):
+        update(i)
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for i in range(steps):
+            update(i)
+    events = prof.key_averages()
+    per_step = sum(e.self_cpu_time_total for e in events) / 1e3 / steps
+    return per_step, events.table(sort_by="self_cpu_time_total", row_limit=20, max_name_column_width=60)
+
+
 def median_times(variants, reps, iters, warmup):
     """{name: (start-up seconds, [seconds per call of each rep])}, the variants interleaved within each rep."""
     out = {}
@@ -247,6 +262,7 @@ def main():
     p.add_argument("--reps", type=int, default=7, help="interleaved repetitions (the median is reported)")
     p.add_argument("--iters", type=int, default=50, help="updates (or attention steps) per repetition")
     p.add_argument("--studies", nargs="+", choices=STUDIES, default=STUDIES, help="which levers (default: all)")
+    p.add_argument("--profile-steps", type=int, default=20, help="env steps of td3_gpt.py's profiled update (0: none)")
     p.add_argument("--out", default=os.path.join(BENCH, "results", "levers"))
     opts = p.parse_args()
     torch.set_num_threads(1)
@@ -297,9 +313,15 @@ def main():
             results[key]["rows"].append(row)
             print(f"  {name}: {row['ms']:.2f} ms (speed-up vs the first row {row['vs_first']:.2f}x)", flush=True)
 
+    profiled = None
+    if opts.profile_steps > 0:
+        print(f"[profile] td3_gpt.py's eager update, {opts.profile_steps} env steps", flush=True)
+        profiled = profile_table(TD3Update(td3_gpt, gpt_args, gpt_rb), opts.profile_steps)
+
     command = "python bench/levers.py" + (f" --reps {opts.reps}" if opts.reps != 7 else "")
     command += f" --iters {opts.iters}" if opts.iters != 50 else ""
     command += f" --studies {' '.join(opts.studies)}" if opts.studies != STUDIES else ""
+    command += f" --profile-steps {opts.profile_steps}" if opts.profile_steps != 20 else ""
     lines = [
         "# Update-speed levers on this CPU, each against the agents' own code in the same run",
         "",
@@ -313,10 +335,22 @@ def main():
         for row in study["rows"]:
             lines.append(f"| {row['name']} | {row['ms']:.2f} | {row['vs_first']:.2f} | {row['startup_s']:.1f} |")
         lines.append("")
+    if profiled is not None:
+        lines += [
+            f"## Profile: td3_gpt.py's eager update, {opts.profile_steps} env steps, {profiled[0]:.1f} ms per env step "
+            "(profiler self times; the profiler adds a little to each op)",
+            "",
+            "```",
+            profiled[1],
+            "```",
+            "",
+        ]
     lines += provenance(command, 1)
     os.makedirs(os.path.dirname(opts.out), exist_ok=True)
     with open(opts.out + ".md", "w") as f:
         f.write("\n".join(lines))
+    if profiled is not None:
+        results["profile"] = {"ms_per_step": profiled[0], "table": profiled[1]}
     with open(opts.out + ".json", "w") as f:
         json.dump(results, f, indent=1)
     print(f"wrote {opts.out}.md and .json\nmade by: {command}")

@@ -73,10 +73,11 @@ def test_attention_variants_agree_and_step(n_keys):
 def test_one_command_writes_the_report(tmp_path):
     out = tmp_path / "levers"
     cmd = [sys.executable, os.path.join(ROOT, "bench", "levers.py"), "--studies", "twin_q", "attention_10"]
-    cmd += ["--reps", "1", "--iters", "2", "--out", str(out)]
+    cmd += ["--reps", "1", "--iters", "2", "--profile-steps", "2", "--out", str(out)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=dict(os.environ, OMP_NUM_THREADS="1"))
     assert done.returncode == 0, done.stderr
     report = (tmp_path / "levers.md").read_text()
     assert "| td3_mlp.py with one stacked twin-Q network |" in report and "--compile on a CPU" not in report
-    assert "python bench/levers.py --reps 1 --iters 2 --studies twin_q attention_10" in report
+    assert "python bench/levers.py --reps 1 --iters 2 --studies twin_q attention_10 --profile-steps 2" in report
+    assert "## Profile: td3_gpt.py" in report and "aten::addmm" in report
     assert (tmp_path / "levers.json").exists()
