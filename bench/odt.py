@@ -24,6 +24,7 @@ odt_<part>.json (the raw curves) into --out.
 
     .venv/bin/python bench/odt.py                         # Pendulum part: 3 seeds x (ODT, td3_mlp, random)
     .venv/bin/python bench/odt.py --part halfcheetah      # hours; rerun to continue
+    .venv/bin/python bench/odt.py --part halfcheetah --only odt   # one run of the part (another on the other core)
     .venv/bin/python bench/odt.py --report-only [--part P]
 """
 
@@ -57,6 +58,13 @@ def parse():
         help="halfcheetah part: ODT's published size or the Pendulum part's CPU cut",
     )
     p.add_argument("--cuda", action="store_true", help="halfcheetah part: let the runs use a GPU (default: --no-cuda)")
+    p.add_argument(
+        "--only",
+        nargs="+",
+        choices=["source", "td3_gpt", "odt"],
+        default=None,
+        help="halfcheetah part: run only these runs (the others are reported where finished), e.g. two commands on two cores",
+    )
     p.add_argument("--tiny", action="store_true", help="tiny budgets, to check the code path (not a result)")
     p.add_argument("--threads", type=int, default=1, help="OMP_NUM_THREADS of each run")
     p.add_argument("--report-only", action="store_true", help="skip running, rebuild the report from existing logs")
@@ -338,15 +346,20 @@ def halfcheetah(args, command):
     size = "cpu" if args.odt_size == "cpu" or args.tiny else "published"
     tag = "_tiny" if args.tiny else ""
     results = {}
+
+    def run_or_find(key, run, extra=()):  # the finished run's folder, or None
+        skip = args.report_only or (args.only is not None and key not in args.only)
+        return run.finished(args.work) if skip else execute(run, args, extra)
+
     # order: the offline data, td3_gpt (about 2 h on one CPU thread), then ODT (the longest; resumable)
     for seed in args.seeds:
         r = results.setdefault(seed, {})
         source = Run("td3_mlp (offline data)", TD3_MLP, env_id, f"td3_mlp_halfcheetah_source{tag}", seed, offline, mlp_flags)
-        d_src = source.finished(args.work) if args.report_only else execute(source, args)
+        d_src = run_or_find("source", source)
         if d_src is not None:
             r["source"] = summary(d_src)
         gpt = Run("td3_gpt", TD3_GPT, env_id, f"td3_gpt_halfcheetah{tag}", seed, total, gpt_flags)
-        d = gpt.finished(args.work) if args.report_only else execute(gpt, args)
+        d = run_or_find("td3_gpt", gpt)
         if d is not None:
             r["td3_gpt"] = summary(d)
         if d_src is None:
@@ -354,11 +367,7 @@ def halfcheetah(args, command):
             continue
         model = os.path.join(d_src, f"{source.exp_name}.cleanrl_model")
         run = Run("odt", ODT, env_id, f"odt_halfcheetah_{size}{tag}", seed, online, odt_flags)
-        d = (
-            run.finished(args.work)
-            if args.report_only
-            else execute(run, args, ["--pretrain-buffer", os.path.relpath(model, args.work)])
-        )
+        d = run_or_find("odt", run, ["--pretrain-buffer", os.path.relpath(model, args.work)])
         if d is not None:
             r["odt"] = summary(d)
 
