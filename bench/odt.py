@@ -129,6 +129,18 @@ def execute(run, args, extra=()):
     return run.finished(args.work)
 
 
+def edge_actions(model_path, low=-1.0, high=1.0):
+    """Of a checkpoint's replay buffer: the fraction of action components at the edge of the action box (within
+    odt.py's 1e-6, where the inverse tanh of ODT's likelihood is largest), and of steps with one such component."""
+    import torch
+
+    buffer = torch.load(model_path, map_location="cpu", weights_only=False)["buffer"]
+    actions = buffer["actions"][: min(buffer["t"], len(buffer["actions"]))]
+    actions = actions.reshape(-1, actions.shape[-1])
+    edge = (actions <= low + 1e-6) | (actions >= high - 1e-6)
+    return edge.float().mean().item(), edge.any(1).float().mean().item()
+
+
 def summary(d, tag="eval/episodic_return"):
     s = load_scalars(d)
     evals = curve(s, tag)
@@ -366,6 +378,7 @@ def halfcheetah(args, command):
             print(f"[report] seed {seed}: the td3_mlp source run has not finished; ODT waits for it")
             continue
         model = os.path.join(d_src, f"{source.exp_name}.cleanrl_model")
+        r["edge"] = edge_actions(model)
         run = Run("odt", ODT, env_id, f"odt_halfcheetah_{size}{tag}", seed, online, odt_flags)
         d = run_or_find("odt", run, ["--pretrain-buffer", os.path.relpath(model, args.work)])
         if d is not None:
@@ -382,6 +395,15 @@ def halfcheetah(args, command):
         f"- td3_gpt.py: `{' '.join(gpt_flags)}` (the paper's TD3-GPT defaults otherwise)",
         "",
         "ODT's steps count the offline data's: ODT's eval at online step s is plotted at offline + s.",
+        "",
+        *(
+            f"- seed {seed}'s offline data: {100 * r['edge'][0]:.1f}% of its action components lie at the edge of "
+            f"the action box ({100 * r['edge'][1]:.1f}% of its steps have one: TD3's saturated tanh plus exploration "
+            "noise, clipped to the box); ODT's negative log-likelihood (tanh-Gaussian, actions clipped to 1 - 1e-6) "
+            "is largest on those"
+            for seed, r in results.items()
+            if "edge" in r
+        ),
         "",
         "| seed | td3_mlp at offline end | ODT after pretraining | ODT final | ODT best | td3_gpt final | td3_gpt best |",
         "|---|---|---|---|---|---|---|",
