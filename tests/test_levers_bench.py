@@ -52,14 +52,17 @@ def test_twin_q_update_is_td3_mlps_update(mlp_buffer):
         for i in range(6):
             net(i)
     for model, tw in ((ref.agent, twin.agent), (ref.target, twin.target)):
-        for k, layer in enumerate([*model.qf1.fcs, model.qf1.fc_q]):
-            assert torch.allclose(tw.twin.weights[k][0], layer.weight.T, atol=1e-5)
-        for k, layer in enumerate([*model.qf2.fcs, model.qf2.fc_q]):
-            assert torch.allclose(tw.twin.biases[k][1, 0], layer.bias, atol=1e-5)
+        for head, qf in enumerate((model.qf1, model.qf2)):
+            for k, layer in enumerate([*qf.fcs, qf.fc_q]):
+                assert torch.allclose(tw.twin.weights[k][head], layer.weight.T, atol=1e-5)
+                assert torch.allclose(tw.twin.biases[k][head, 0], layer.bias, atol=1e-5)
         for p, q in zip(model.actor.parameters(), tw.actor.parameters()):
             assert torch.allclose(p, q, atol=1e-5)
-    start = levers.td3_mlp.ActorCritic(levers.FakeVecEnv, args)  # same seed as both: the updates did move them
+    torch.manual_seed(0)  # the initialisation both started from: the updates did move them
+    start = levers.td3_mlp.ActorCritic(levers.FakeVecEnv, args)
+    assert torch.allclose(start.qf1.fc_q.weight, levers.TD3Update(levers.td3_mlp, args, mlp_buffer).agent.qf1.fc_q.weight)
     assert not torch.allclose(start.qf1.fc_q.weight, ref.agent.qf1.fc_q.weight)
+    assert not torch.allclose(start.actor.fc_mu.weight, ref.agent.actor.fc_mu.weight)
 
 
 @pytest.mark.parametrize("n_keys", [10, 19])
