@@ -104,7 +104,8 @@ class TwinQ(nn.Module):
 
 
 class TwinQUpdate(TD3Update):
-    """td3_mlp.py's update with the twin-Q network in place of qf1 and qf2 (the same losses, norms and logs)."""
+    """td3_mlp.py's update, at its default --encoder none, with the twin-Q network in place of qf1 and qf2: the same
+    losses and gradient norms."""
 
     def __init__(self, args, rb):
         super().__init__(td3_mlp, args, rb)
