@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
-# The CPU-scale campaign of REPRODUCTION.md: its study sweeps (sweeps/cpu_*.sh), cheapest first, two runs at a time
-# with one torch thread each, from a git worktree at a fixed commit (bench/work/campaign), so that no edit of the
-# checkout changes the code under runs that last hours. Rerun it to continue: finished runs are skipped and killed
-# ones continue from their checkpoints. Its log: bench/work/campaign.log when started as below.
+# The CPU-scale campaign of REPRODUCTION.md: its study sweeps (sweeps/cpu_*.sh) in two lanes, one run at a time each,
+# on one torch thread, so both cores work until a lane runs out (a sweep's pool of 2 workers would leave a core idle
+# for the last run of every sweep call with an odd number of runs). The lanes hold about equal work; no sweep is in
+# both, so no run is started twice. They run from a git worktree at a fixed commit (bench/work/campaign), so that no
+# edit of the checkout changes the code under runs that last hours. Rerun it to continue: finished runs are skipped
+# and killed ones continue from their checkpoints. Its log (lines prefixed with the lane): bench/work/campaign.log.
 #   nohup bench/campaign.sh [COMMIT] > bench/work/campaign.log 2>&1 &   # COMMIT: default HEAD for a new worktree
 #   python bench/paper.py                                              # the reports (bench/results/paper/)
 set -euo pipefail
@@ -18,8 +20,17 @@ elif [[ $# -gt 0 && "$(git -C "$WORKTREE" rev-parse HEAD)" != "$(git rev-parse "
 fi
 export PYTHON="${PYTHON:-$REPO/.venv/bin/python}" OMP_NUM_THREADS=1
 cd "$WORKTREE"
-for study in cpu_rq1_pendulum_p cpu_rq3_slicing cpu_rq1_hopper_p cpu_compare_mujoco cpu_rq2_sharing; do
-    echo "=== $study $(date -Is) (worktree at $(git rev-parse --short HEAD))"
-    sweeps/$study.sh --workers 2 || echo "=== $study: some runs failed (see above)"
-done
+lane() {  # lane NAME STUDY...: the studies' sweeps one after another, one run at a time
+    local name="$1" study
+    shift
+    for study in "$@"; do
+        echo "=== $study $(date -Is) (worktree at $(git rev-parse --short HEAD))"
+        sweeps/$study.sh --workers 1 || echo "=== $study: some runs failed (see above)"
+    done 2>&1 | sed -u "s/^/[$name] /"
+}
+# lane 1: about 29 runs-of-50k (study 4a 15 short runs, study 3 10 runs, 4b 6, study 2 6 of 100k); lane 2: study 1's
+# 15 runs of 100k (30)
+lane 1 cpu_rq1_pendulum_p cpu_rq3_slicing cpu_rq1_hopper_p cpu_rq2_sharing &
+lane 2 cpu_compare_mujoco &
+wait
 echo "=== campaign done $(date -Is)"

@@ -493,7 +493,7 @@ def summary_md(s, command, report_dir):
             f"Sum of the runs' seconds: {hours(w['seconds_total'])} over {w['runs_timed']} of {w['runs']} runs; "
             f"the longest run: {longest}. "
             f"Hosts: {', '.join(w['hosts']) or '-'}. The campaign runs 2 runs at a time "
-            f"(bench/campaign.sh, --workers 2), each on OMP_NUM_THREADS={THREADS}.",
+            f"(bench/campaign.sh: two lanes of sweeps, --workers 1 each), each on OMP_NUM_THREADS={THREADS}.",
         ]
     if s.get("grad_norms"):
         lines += [
