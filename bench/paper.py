@@ -370,7 +370,8 @@ def rq2_grad_norms(study, groups):
 
 def rq3_slicing(study, groups):
     """Per group: the mean early reward of the first context-1 eval steps (never trained by within-episode slicing)
-    and of the steps after, at each run's last evaluation; the mean update time and its ratio to within_episode's."""
+    and of the steps after, at each run's last evaluation; the update time (each run's median over its log windows) and
+    its ratio to within_episode's."""
     early, update = [], []
     for (env, label), runs in groups.items():
         name = group_name(study, label, runs)
@@ -402,7 +403,7 @@ def rq3_slicing(study, groups):
             }
         )
         logged = [r.scalars[UPDATE_TAG][1] for r in runs if UPDATE_TAG in r.scalars and len(r.scalars[UPDATE_TAG][1])]
-        update.append({"env": env, "name": name, "n": len(logged), "update_time": stat([float(v.mean()) for v in logged])})
+        update.append({"env": env, "name": name, "n": len(logged), "update_time": stat([float(np.median(v)) for v in logged])})
     for e in update:
         ref = by_env(update, "within_episode").get(e["env"])
         e["ratio_to_within_episode"] = ratio(e["update_time"], ref and ref["update_time"])
@@ -518,7 +519,8 @@ def summary_md(s, command, report_dir):
             "",
             "Per run the mean of eval/early_reward_KK over the first context-1 steps of an eval episode (which "
             "within-episode slicing never trains) and over the steps after, at the run's last evaluation; mean ± s.e. "
-            "over seeds. Update time: charts/update_time (seconds of update per env step), mean over the run.",
+            "over seeds. Update time: charts/update_time (seconds of update per env step), each run's median over its log "
+            "windows (a window in which the run was paused or the machine busy counts once, not by its length).",
             "",
             "| env | group | n | first steps | mean reward | later steps | mean reward | update time (s) | / within_episode |",
             "|---|---|---|---|---|---|---|---|---|",

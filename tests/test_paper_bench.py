@@ -143,7 +143,7 @@ def campaign(tmp_path_factory):
         for seed in (1,) if name == "every_token" else (1, 2):
             returns = [1.0 * seed, 2.0 * seed + SLICING[name]]
             early = values(seed + 7, SLICING[name], n=14)
-            update = values(seed + 3, SLICING[name] / 1024, n=5)
+            update = values(seed + 3, SLICING[name] / 1024, n=5) + [600.0]  # a log window with a 10-minute pause in it
             run = write_run(root, "Hopper-v4", exp, seed, args, returns, early=early, update=update)
             write_record(root, "cpu_rq3_slicing", "Hopper-v4", exp, seed, run, 0, 500 * seed + len(name))
             known["rq3_slicing"].setdefault(name, {})[seed] = (returns, {"early": early, "update": update})
@@ -276,16 +276,16 @@ def test_rq3_summary_numbers(campaign, made):
     check_returns(s, "rq3_slicing", known)
     assert s["wall_time"]["seconds_total"] == sum(known["seconds"]["rq3_slicing"])
     update = {u["name"]: u for u in s["update_time"]}
-    within = statistics.mean(statistics.mean(x["update"]) for _, x in known["rq3_slicing"]["within_episode"].values())
+    within = statistics.mean(statistics.median(x["update"]) for _, x in known["rq3_slicing"]["within_episode"].values())
     for e in s["early_rewards"]:
         runs = known["rq3_slicing"][e["name"]]
         assert e["first_steps"] == [0, 8] and e["later_steps"] == [9, 13] and e["eval_steps"] == [EVAL_STEPS[-1]] * len(runs)
         assert e["first"] == approx_stat([statistics.mean(x["early"][:9]) for _, x in runs.values()])
         assert e["later"] == approx_stat([statistics.mean(x["early"][9:]) for _, x in runs.values()])
         u = update[e["name"]]
-        mean_update = [statistics.mean(x["update"]) for _, x in runs.values()]
-        assert u["update_time"] == approx_stat(mean_update)
-        assert u["ratio_to_within_episode"] == pytest.approx(statistics.mean(mean_update) / within, rel=1e-6)
+        median_update = [statistics.median(x["update"]) for _, x in runs.values()]  # the paused window does not count
+        assert u["update_time"] == approx_stat(median_update) and u["update_time"]["mean"] < 100
+        assert u["ratio_to_within_episode"] == pytest.approx(statistics.mean(median_update) / within, rel=1e-6)
     assert update["within_episode"]["ratio_to_within_episode"] == pytest.approx(1.0)
     assert update["every_token"]["ratio_to_within_episode"] > 2
 
