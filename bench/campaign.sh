@@ -28,8 +28,9 @@ lane() {  # lane NAME STUDY...: the studies' sweeps one after another, one run a
         sweeps/$study.sh --workers 1 || echo "=== $study: some runs failed (see above)"
     done 2>&1 | sed -u "s/^/[$name] /"
 }
-# from flop_bound.md's update times, about 28 core-hours each: lane 1 studies 4a (15 short runs), 3 (10 runs of 50k,
-# every_token at 3.5x the update time) and 2 (6 of 100k); lane 2 studies 1 (15 of 100k, 6 of them td3_mlp's) and 4b
+# about 20 core-hours each, from td3_gpt's 55 ms per env step with both cores busy: lane 1 studies 4a (15 short runs),
+# 3 (10 runs of 50k, every_token's update 3.5x as long) and 2 (6 of 100k); lane 2 studies 1 (15 of 100k, 9 of them the
+# cheaper td3_mlp and td3_lstm) and 4b (6 of 50k)
 lane 1 cpu_rq1_pendulum_p cpu_rq3_slicing cpu_rq2_sharing &
 lane 2 cpu_compare_mujoco cpu_rq1_hopper_p &
 wait
