@@ -366,6 +366,17 @@ def test_there_is_a_sweep_file_for_each_study():
         assert f"{study}.sh" in names
 
 
+def test_the_campaign_lanes_run_every_cpu_scale_study_once():
+    """bench/campaign.sh's two lanes run at once: a sweep in both would start its runs twice, one in neither never."""
+    with open(os.path.join(REPO, "bench", "campaign.sh")) as f:
+        lanes = [line.split()[2:-1] for line in f if line.startswith("lane ") and line.rstrip().endswith("&")]
+    assert len(lanes) == 2 and all(lanes)
+    studies = [s for lane in lanes for s in lane]
+    assert len(studies) == len(set(studies)), studies
+    cpu_sweeps = {os.path.basename(p)[: -len(".sh")] for p in SWEEP_FILES if os.path.basename(p).startswith("cpu_")}
+    assert set(studies) == cpu_sweeps
+
+
 @pytest.mark.parametrize("path", SWEEP_FILES, ids=os.path.basename)
 def test_sweep_file_dry_run(path):
     out = subprocess.run(["bash", path, "--dry-run"], env=ENV, capture_output=True, text=True, timeout=120)
