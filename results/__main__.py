@@ -58,6 +58,23 @@ def cmd_report(options):
             print(f"wrote {path}")
 
 
+def cmd_critic(options):
+    from . import critic
+
+    text = ""
+    try:
+        for checkpoint in options.checkpoints:
+            episodes, info = critic.collect(checkpoint, options.agent, options.episodes, options.seed)
+            text += critic.markdown(critic.summarize(episodes), info) + "\n"
+    except critic.Unsupported as e:
+        raise SystemExit(f"results critic: {e}")
+    print(text, end="")
+    if options.out:
+        with open(options.out, "w") as f:
+            f.write(text)
+        print(f"wrote {options.out}")
+
+
 def cmd_curves(options):
     groups = load(options)
     if figures.plot_curves(groups, options.tag, options.out, options.smooth) is None:
@@ -175,6 +192,20 @@ def main(argv=None):
     p.add_argument("--action-dim", type=int, default=0)
     p.add_argument("--max-points", type=int, default=3000, help="t-SNE on a random subset of at most this many steps")
     p.set_defaults(func=cmd_tsne)
+
+    p = sub.add_parser(
+        "critic",
+        help="the critic's Q along deterministic episodes against the discounted return that followed (TD3 agents)",
+        description="Q1(s_t, pi(s_t)) beside the discounted return-to-go G_t at each step of deterministic eval episodes, "
+        "from checkpoints of the TD3 agents: Q far above G where an episode terminates is value overestimation "
+        "(see results/critic.py)",
+    )
+    p.add_argument("checkpoints", nargs="+", metavar="CHECKPOINT", help="checkpoint files or run folders")
+    p.add_argument("--agent", help="the agent script (default: <exp_name>.py in the repository or baselines/)")
+    p.add_argument("--episodes", type=int, default=3, help="deterministic eval episodes per checkpoint")
+    p.add_argument("--seed", type=int, help="the eval env's seed (default: the run's eval seed, seed + 100000)")
+    p.add_argument("--out", help="also write the tables to this markdown file")
+    p.set_defaults(func=cmd_critic)
 
     options = parser.parse_args(argv)
     options.func(options)

@@ -38,7 +38,7 @@ def find_checkpoint(path):
     return found[0]
 
 
-def import_agent(path):
+def import_agent(path, tool="t-SNE"):
     """Import an agent script as a module (its folder goes on sys.path for its own imports)."""
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path}: no such agent script")
@@ -52,25 +52,28 @@ def import_agent(path):
     missing = [a for a in REQUIRED if not hasattr(module, a)]
     if missing:
         raise Unsupported(
-            f"{path} has no {', '.join(missing)}: t-SNE supports td3_gpt-style agents only ({__name__} docstring)"
+            f"{path} has no {', '.join(missing)}: {tool} supports td3_gpt-style agents only (results/ docstrings)"
         )
     return module
 
 
 def agent_script(args, agent=None):
-    """The agent script: the one given, else <exp_name without grid labels>.py in the repository or the cwd."""
+    """The agent script: the one given, else <exp_name without grid labels>.py in the repository, its baselines/ or
+    the cwd."""
     if agent:
         return agent
     stem = str(args.get("exp_name", "")).split("+")[0]
-    for folder in (REPO, os.getcwd()):
+    for folder in (REPO, os.path.join(REPO, "baselines"), os.getcwd()):
         candidate = os.path.join(folder, f"{stem}.py")
         if stem and os.path.isfile(candidate):
             return candidate
     raise Unsupported(f"no agent script {stem}.py found for exp_name {args.get('exp_name')!r}: pass --agent PATH")
 
 
-def collect(checkpoint_path, agent=None, episodes=5, seed=None):
-    """Run `episodes` deterministic eval episodes of a checkpoint; returns h (N, d), actions (N, act_dim), info."""
+def load_agent(checkpoint_path, agent=None, episodes=5, seed=None, tool="t-SNE"):
+    """The agent of a checkpoint, rebuilt from its args and weights, on one fresh eval env (the eval seed by default).
+
+    Returns (module, net, envs, args, seed, path); args asks for `episodes` eval episodes."""
     import gymnasium as gym
     import torch
 
@@ -78,20 +81,29 @@ def collect(checkpoint_path, agent=None, episodes=5, seed=None):
     checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     if not isinstance(checkpoint, dict) or "args" not in checkpoint or "agent" not in checkpoint:
         raise Unsupported(f"{path}: not a checkpoint with 'args' and 'agent' (the layout td3_gpt.save_checkpoint writes)")
-    module = import_agent(agent_script(checkpoint["args"], agent))
+    module = import_agent(agent_script(checkpoint["args"], agent), tool)
     fields = {f.name for f in dataclasses.fields(module.Args)}
     args = module.Args(**{k: v for k, v in checkpoint["args"].items() if k in fields})
     args = dataclasses.replace(args, eval_episodes=episodes, capture_video=False, cuda=False)
     seed = args.seed + 100_000 if seed is None else seed
     envs = gym.vector.SyncVectorEnv(
-        [module.make_env(args.env_id, seed, 0, False, "tsne")], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+        [module.make_env(args.env_id, seed, 0, False, "eval")], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
     )
     net = module.ActorCritic(envs, args)
+    net.load_state_dict(checkpoint["agent"])
+    return module, net, envs, args, seed, path
+
+
+def collect(checkpoint_path, agent=None, episodes=5, seed=None):
+    """Run `episodes` deterministic eval episodes of a checkpoint; returns h (N, d), actions (N, act_dim), info."""
+    import torch
+
+    module, net, envs, args, seed, path = load_agent(checkpoint_path, agent, episodes, seed)
     if not (hasattr(net, "actor_backbone") and hasattr(net, "actor")):
+        envs.close()
         raise Unsupported(
             f"{module.__file__}: ActorCritic has no actor_backbone/actor: t-SNE supports td3_gpt-style agents only"
         )
-    net.load_state_dict(checkpoint["agent"])
     hidden, actions = [], []
     hooks = [
         net.actor_backbone.register_forward_hook(lambda m, i, out: hidden.append(out.detach().reshape(-1, out.shape[-1]))),

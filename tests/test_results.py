@@ -24,7 +24,7 @@ sys.dont_write_bytecode = True  # the in-process imports below must not write __
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
-from results import figures, logs, tsne  # noqa: E402
+from results import critic, figures, logs, tsne  # noqa: E402
 
 ENV = dict(os.environ, PYTHONDONTWRITEBYTECODE="1", OMP_NUM_THREADS="1", PYTHONPATH=REPO)
 TD3_GPT = os.path.join(REPO, "td3_gpt.py")
@@ -335,6 +335,58 @@ def test_tsne_says_what_it_does_not_support(tmp_path):
     (tmp_path / "run").mkdir()
     with pytest.raises(FileNotFoundError, match="--save-model"):
         tsne.find_checkpoint(str(tmp_path / "run"))
+
+
+def test_return_to_go_by_hand():
+    assert np.allclose(critic.return_to_go(np.array([1.0, 2.0, 3.0]), 0.5), [1 + 0.5 * 2 + 0.25 * 3, 2 + 0.5 * 3, 3])
+    assert critic.return_to_go(np.array([]), 0.99).shape == (0,)
+
+
+def test_critic_values_along_episodes(sweep):
+    run_dir = sorted(glob.glob(str(sweep / "runs" / "Pendulum-v1__td3_gpt+sharing=separate__1__*")))[0]
+    printed = toolkit("critic", run_dir, "--episodes", "2", "--out", "critic.md", cwd=sweep).stdout
+    assert (sweep / "critic.md").read_text().count("| truncated |") == 2 and "wrote critic.md" in printed
+    episodes, info = critic.collect(run_dir, episodes=2)
+    assert [len(ep["q"]) for ep in episodes] == [200, 200] and not any(ep["terminated"] for ep in episodes)
+    # the rewards are the script's own evaluation's: the same returns from a fresh evaluate on the same seed
+    module, net, envs, args, seed, _ = tsne.load_agent(run_dir, episodes=2)
+    returns, _, _ = module.evaluate(net, envs, args, torch.device("cpu"), seed=seed)
+    assert np.allclose([ep["rewards"].sum() for ep in episodes], returns, rtol=1e-5)
+    assert np.allclose(episodes[0]["g"], critic.return_to_go(episodes[0]["rewards"], info["gamma"]))
+    # Q_0 is the critic's value of the policy's action at the reset observation, computed here directly
+    context = module.SequenceReplayBuffer(
+        20, 1, 3, 1, context_len=args.context_len, slicing=args.slicing, masking=args.masking, device="cpu"
+    )
+    obs, _ = envs.reset(seed=seed)
+    context.observe(obs)
+    window, read_step = context.acting_window()
+    with torch.no_grad():
+        h = net.critic_backbone(window, read_step)
+        q0 = net.qf1(h, net.actor(net.actor_backbone(window, read_step)))
+    assert float(episodes[0]["q"][0]) == pytest.approx(float(q0[0, 0]), rel=1e-5)
+    row = critic.summarize(episodes)[0]
+    assert row["q_tail"] is None and row["q_first"] == pytest.approx(float(q0[0, 0]), rel=1e-5)
+    envs.close()
+
+
+def test_critic_finds_baselines_and_refuses_other_agents(tmp_path):
+    assert tsne.agent_script({"exp_name": "td3_mlp+grid=1"}) == os.path.join(REPO, "baselines", "td3_mlp.py")
+    (tmp_path / "ppo_like.py").write_text(  # the script shape load_agent needs, an ActorCritic without TD3's parts
+        "import dataclasses\nimport gymnasium as gym\nimport torch\n\n"
+        "@dataclasses.dataclass\nclass Args:\n    env_id: str = 'Pendulum-v1'\n    seed: int = 1\n"
+        "    exp_name: str = 'ppo_like'\n    eval_episodes: int = 1\n"
+        "    capture_video: bool = False\n    cuda: bool = False\n\n"
+        "def make_env(env_id, seed, idx, capture_video, run_name):\n    return lambda: gym.make(env_id)\n\n"
+        "class ActorCritic(torch.nn.Module):\n    def __init__(self, envs, args):\n        super().__init__()\n\n"
+        "def evaluate(agent, envs, args, device, seed):\n    raise AssertionError('not reached')\n"
+    )
+    bad = tmp_path / "ppo_like.cleanrl_model"
+    torch.save({"args": {"exp_name": "ppo_like"}, "agent": {}}, bad)
+    with pytest.raises(tsne.Unsupported, match="not one of the TD3 agents"):
+        critic.collect(str(bad), agent=str(tmp_path / "ppo_like.py"))
+    (tmp_path / "no_evaluate.py").write_text("class Args:\n    pass\n")
+    with pytest.raises(tsne.Unsupported, match="results critic supports"):
+        critic.collect(str(bad), agent=str(tmp_path / "no_evaluate.py"))
 
 
 def write_custom_run(root, exp, seed, args, steps, start=1700000000, tags=("eval/episodic_return",)):
