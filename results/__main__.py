@@ -70,8 +70,12 @@ def cmd_critic(options):
         raise SystemExit(f"results critic: {e}")
     print(text, end="")
     if options.out:
+        command = " ".join(
+            ["python -m results critic", *options.checkpoints] + (["--agent", options.agent] if options.agent else [])
+        )
+        command += f" --episodes {options.episodes}" + (f" --seed {options.seed}" if options.seed is not None else "")
         with open(options.out, "w") as f:
-            f.write(text)
+            f.write(f"# The critic's Q_t against the discounted return-to-go G_t\n\ncommand: `{command}`\n\n{text}")
         print(f"wrote {options.out}")
 
 

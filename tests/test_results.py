@@ -345,7 +345,9 @@ def test_return_to_go_by_hand():
 def test_critic_values_along_episodes(sweep):
     run_dir = sorted(glob.glob(str(sweep / "runs" / "Pendulum-v1__td3_gpt+sharing=separate__1__*")))[0]
     printed = toolkit("critic", run_dir, "--episodes", "2", "--out", "critic.md", cwd=sweep).stdout
-    assert (sweep / "critic.md").read_text().count("| truncated |") == 2 and "wrote critic.md" in printed
+    written = (sweep / "critic.md").read_text()
+    assert written.count("| truncated |") == 2 and "wrote critic.md" in printed
+    assert f"command: `python -m results critic {run_dir} --episodes 2`" in written
     episodes, info = critic.collect(run_dir, episodes=2)
     assert [len(ep["q"]) for ep in episodes] == [200, 200] and not any(ep["terminated"] for ep in episodes)
     # the rewards are the script's own evaluation's: the same returns from a fresh evaluate on the same seed
