@@ -52,7 +52,7 @@ def import_agent(path, tool="t-SNE"):
     missing = [a for a in REQUIRED if not hasattr(module, a)]
     if missing:
         raise Unsupported(
-            f"{path} has no {', '.join(missing)}: {tool} supports td3_gpt-style agents only (results/ docstrings)"
+            f"{path} has no {', '.join(missing)}: {tool} supports agents shaped like td3_gpt.py only (results/tsne.py)"
         )
     return module
 

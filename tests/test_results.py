@@ -328,7 +328,7 @@ def test_tsne_says_what_it_does_not_support(tmp_path):
         tsne.collect(str(bad))
     (tmp_path / "mlp_agent.py").write_text("class Args:\n    pass\n")
     torch.save({"args": {"exp_name": "mlp_agent"}, "agent": {}}, bad)
-    with pytest.raises(tsne.Unsupported, match="td3_gpt-style agents only"):
+    with pytest.raises(tsne.Unsupported, match="supports agents shaped like td3_gpt.py only"):
         tsne.collect(str(bad), agent=str(tmp_path / "mlp_agent.py"))
     with pytest.raises(tsne.Unsupported, match="--agent"):
         tsne.collect(str(bad))
