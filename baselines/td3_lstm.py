@@ -813,6 +813,9 @@ if __name__ == "__main__":
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
     # as many threads as this process has CPUs: torch's default counts the machine's, which oversubscribes a shared node
     torch.set_num_threads(args.threads or cpu_threads())
+    # flush denormal floats (below 1.2e-38) to zero: the tiny activations and gradients of a collapsed backbone make
+    # CPU kernels several times slower (bench/denormal.py), and no value above that range changes
+    torch.set_flush_denormal(True)
     print(
         f"torch threads: {torch.get_num_threads()}"
         + ("" if args.threads else " (OMP_NUM_THREADS, else the CPUs this process may use; --threads sets it)")

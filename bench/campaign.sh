@@ -5,20 +5,23 @@
 # both, so no run is started twice. They run from a git worktree at a fixed commit (bench/work/campaign), so that no
 # edit of the checkout changes the code under runs that last hours. Rerun it to continue: finished runs are skipped
 # and killed ones continue from their checkpoints. Its log (lines prefixed with the lane): bench/work/campaign.log.
+# A new worktree (a new machine) first gets the records of the runs that finished elsewhere, from their committed copies
+# in bench/results/paper/runs/ (bench/paper.py --restore), so that only the others run; FRESH=1 runs every run anew.
 #   nohup bench/campaign.sh [COMMIT] > bench/work/campaign.log 2>&1 &   # COMMIT: default HEAD for a new worktree
 #   python bench/paper.py                                              # the reports (bench/results/paper/)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 REPO="$PWD"
 WORKTREE="$REPO/bench/work/campaign"
+export PYTHON="${PYTHON:-$REPO/.venv/bin/python}" OMP_NUM_THREADS=1
 if [[ ! -d "$WORKTREE" ]]; then
     git worktree add --detach "$WORKTREE" "${1:-HEAD}"
+    [[ "${FRESH:-0}" == 1 ]] || "$PYTHON" bench/paper.py --restore --campaign "$WORKTREE" --python "$PYTHON"
 elif [[ $# -gt 0 && "$(git -C "$WORKTREE" rev-parse HEAD)" != "$(git rev-parse "$1")" ]]; then
     echo "bench/campaign.sh: error: $WORKTREE is at $(git -C "$WORKTREE" rev-parse --short HEAD), not $1:" \
         "its runs would continue under other code; remove the worktree to start a new campaign" >&2
     exit 2
 fi
-export PYTHON="${PYTHON:-$REPO/.venv/bin/python}" OMP_NUM_THREADS=1
 cd "$WORKTREE"
 lane() {  # lane NAME STUDY...: the studies' sweeps one after another, one run at a time
     local name="$1" study

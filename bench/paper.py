@@ -28,12 +28,14 @@ Studies (sweep folders under <campaign>/runs/sweeps/):
     python bench/paper.py                              # collect, report and summarize every study
     python bench/paper.py --study rq2_sharing latent   # only these studies
     python bench/paper.py --report-only                # rebuild reports and summaries from <out>/runs/ alone
+    python bench/paper.py --restore                    # a new machine: rebuild the finished runs' records (campaign.sh does)
 """
 
 import argparse
 import contextlib
 import datetime
 import glob
+import hashlib
 import io
 import json
 import math
@@ -537,6 +539,60 @@ def summary_md(s, command, report_dir):
     return "\n".join(lines + [""] + provenance(command, THREADS))
 
 
+# ---- restore: a new machine's campaign skips the runs that finished on another ---------------------------------
+
+
+def restore(campaign, out, python, notes):
+    """Rebuild the campaign's records of the finished runs copied under <out>/runs/ (committed), with their event files.
+
+    A new machine's campaign worktree has no runs: without this, bench/campaign.sh would run every finished run again.
+    Each restored record has exit_code 0 (benchmark.sh skips it) and its run's event files in <campaign>/runs/, so that
+    collect finds it as before. Its command is the copied one with the campaign's python as its first word (what
+    campaign.sh runs), and its record folder is named by that command's hash, as benchmark.sh names the record it plans.
+    Returns the records restored."""
+    restored, seen = [], set()
+    for path in sorted(glob.glob(os.path.join(out, "runs", "*", "*", "record.json"))):
+        r = json.loads(read(path))
+        if r.get("exit_code") != "0":
+            continue
+        env_exp_seed, old_hash = r["record"].rsplit("__", 1)
+        first, rest = r["cmd"].split(" ", 1)
+        cmd = shlex.quote(python) + " " + rest if python else r["cmd"]
+        digest = hashlib.md5(cmd.encode()).hexdigest()[:8]  # benchmark.sh: printf '%s' "$line" | md5sum | cut -c1-8
+        rec = os.path.join(campaign, "runs", "sweeps", r["sweep"], f"{env_exp_seed}__{digest}")
+        if rec in seen:  # a run two studies share (study 1's separate runs are study 2's)
+            continue
+        seen.add(rec)
+        if read(os.path.join(rec, "exit_code")) == "0":
+            notes.append(f"restore: {rel(rec)} finished here already: left as it is")
+            continue
+        run_dir = os.path.join(campaign, "runs", os.path.basename(os.path.dirname(path)))
+        os.makedirs(rec, exist_ok=True)
+        for f in event_files(os.path.dirname(path)):
+            os.makedirs(os.path.dirname(os.path.join(run_dir, f)), exist_ok=True)
+            shutil.copy2(os.path.join(os.path.dirname(path), f), os.path.join(run_dir, f))
+        m = re.match(r"(.*)__(.+)__(\d+)$", env_exp_seed)
+        files = {
+            "cmd": cmd,
+            "cwd": campaign,
+            "name": "\n".join(m.groups()) if m else "",
+            "seconds": str(r["seconds"]),
+            "host": r["host"],
+            "run_dir": run_dir,
+            "log": f"restored by bench/paper.py --restore from {rel(os.path.dirname(path))}: the run finished on "
+            f"{r['host']} in {r['seconds']} s (record {r['sweep']}/{r['record']}); its checkpoints stayed there",
+            "started": "",
+            "exit_code": "0",  # written last, as benchmark.sh does: a record with an exit_code is complete
+        }
+        for name, text in files.items():
+            with open(os.path.join(rec, name), "w") as f:
+                f.write(text + "\n" if text else "")
+        restored.append(rec)
+        if digest != old_hash:
+            notes.append(f"restore: {r['sweep']}/{r['record']} is {os.path.basename(rec)} here (python {python})")
+    return restored
+
+
 # ---- the latent study ------------------------------------------------------------------------------------------
 
 
@@ -648,10 +704,30 @@ def main():
     p.add_argument("--out", default=os.path.join(BENCH, "results", "paper"), help="where the copies, reports, summaries go")
     p.add_argument("--report-only", action="store_true", help="skip collecting: rebuild from <out>/runs/ alone")
     p.add_argument("--study", nargs="+", choices=list(STUDIES), default=list(STUDIES), help="only these studies")
+    p.add_argument(
+        "--restore",
+        action="store_true",
+        help="on a new machine, before bench/campaign.sh: rebuild the campaign's records of the finished runs in "
+        "<out>/runs/ (their event files too), so that the campaign skips them; then exit",
+    )
+    p.add_argument(
+        "--python",
+        default=os.path.join(REPO, ".venv", "bin", "python"),
+        help="with --restore: the python the campaign runs (bench/campaign.sh's PYTHON), the first word of each command",
+    )
     options = p.parse_args()
     command = shlex.join(["python", rel(sys.argv[0])] + sys.argv[1:])
     campaign, out = os.path.abspath(options.campaign), os.path.abspath(options.out)
     os.chdir(REPO)  # the report's files name the copies relative to the repository (see rel)
+    if options.restore:
+        if not os.path.isdir(campaign):
+            p.error(f"--campaign {options.campaign}: no such folder (bench/campaign.sh COMMIT makes the worktree first)")
+        notes = []
+        restored = restore(campaign, out, options.python, notes)
+        for note in notes:
+            print(f"note: {note}")
+        print(f"restored {len(restored)} finished runs' records into {rel(os.path.join(campaign, 'runs', 'sweeps'))}")
+        return
     if not options.report_only and not os.path.isdir(campaign):
         p.error(f"--campaign {options.campaign}: no such folder (--report-only rebuilds from {rel(out)}/runs/)")
     written, notes, failed = [], [], []

@@ -349,3 +349,57 @@ def test_latent_keeps_an_existing_tsne(campaign, tmp_path):
     with open(png, "rb") as f:
         assert f.read() == b"\x89PNG an earlier t-SNE"
     assert s["made"] == made
+
+
+def test_restore_on_a_new_machine_skips_the_finished_runs(campaign, made, tmp_path):
+    """--restore rebuilds the records of the copied finished runs in an empty campaign (a new machine's worktree):
+    benchmark.sh then skips them, and the reports made from that campaign equal those of the original."""
+    import hashlib
+
+    out, _ = made
+    studies = ("rq2_sharing", "rq3_slicing", "rq1_hopper_p")
+    before = {study: summary(out, study) for study in studies}
+    elsewhere, new = str(tmp_path / "out"), str(tmp_path / "campaign")
+    shutil.copytree(os.path.join(out, "runs"), os.path.join(elsewhere, "runs"))
+    root, _, _ = campaign
+    paper("--campaign", root, "--out", elsewhere, "--study", "mujoco")  # its td3_gpt runs are rq2's too
+    os.makedirs(new)
+    python = "/nowhere/bin/python"  # the new machine's: it would fail if benchmark.sh ran a restored run
+    stdout = paper("--restore", "--campaign", new, "--out", elsewhere, "--python", python)
+    copies = [r for r in glob.glob(os.path.join(elsewhere, "runs", "*", "*", "record.json"))]
+    assert len(copies) == 15  # 4 of study mujoco, 6 of rq2 (2 of them mujoco's, copied twice) and 5 of rq3
+    assert "restored 13 finished runs' records" in stdout
+    for copy in copies:
+        with open(copy) as f:
+            r = json.load(f)
+        cmd = python + " " + r["cmd"].split(" ", 1)[1]
+        prefix = r["record"].rsplit("__", 1)[0]
+        rec = os.path.join(new, "runs", "sweeps", r["sweep"], f"{prefix}__{hashlib.md5(cmd.encode()).hexdigest()[:8]}")
+        for name, expected in (("cmd", cmd), ("exit_code", "0"), ("seconds", str(r["seconds"])), ("cwd", new)):
+            with open(os.path.join(rec, name)) as f:
+                assert f.read().strip() == expected, (rec, name)
+        with open(os.path.join(rec, "run_dir")) as f:
+            run_dir = f.read().strip()
+        assert run_dir == os.path.join(new, "runs", os.path.basename(os.path.dirname(copy)))
+        logs = glob.glob(os.path.join(os.path.dirname(copy), "**", "events.out.tfevents.*"), recursive=True)
+        assert logs
+        for log in logs:
+            assert os.path.getsize(log) == os.path.getsize(os.path.join(run_dir, os.path.relpath(log, os.path.dirname(copy))))
+    # the sweep that planned two of them, as the new machine's campaign runs it: both skipped, nothing run
+    sweep = os.path.join(new, "runs", "sweeps", "cpu_compare_mujoco")
+    argv = [os.path.join(REPO, "benchmark.sh"), "--sweep-dir", sweep, "--seeds", "1", "2", "--env-ids", "HalfCheetah-v4"]
+    argv += ["--no-check", "--", python, "x.py", "--exp-name", "td3_gpt"]
+    proc = subprocess.run(argv, cwd=new, env=ENV, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "2 of 2 runs finished earlier: skipped" in proc.stderr
+    # the campaign's reports: the same numbers as the original campaign's
+    paper("--campaign", new, "--out", elsewhere, "--study", *studies)
+    for study in studies:
+        after = summary(elsewhere, study)
+        assert after["records"]["finished"] == before[study]["records"]["finished"], study  # unfinished ones stayed
+        for s in (before[study], after):
+            for key in ("runs", "report", "status", "records"):
+                s.pop(key, None)
+        assert after == before[study], study
+    # a second restore leaves the finished records alone
+    assert "restored 0 finished runs' records" in paper("--restore", "--campaign", new, "--out", elsewhere, "--python", python)
