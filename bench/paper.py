@@ -5,7 +5,7 @@ at a fixed commit (--campaign). For each study this script
 
 1. collects the finished runs (records whose exit_code is 0) of the study's sweep folder(s): each run's tensorboard
    event files (never checkpoint.pt or *.cleanrl_model) go to <out>/runs/<study>/<run folder>/, with the record's
-   cmd, seconds and host in record.json beside them, and the sweep's counts in <out>/runs/<study>/records.json
+   cmd, seconds, host and code commit in record.json beside them, and the sweep's counts in <out>/runs/<study>/records.json
    (small files, committed: the reports can then be rebuilt from the repository on another machine; .gitignore
    re-includes bench/results/paper/runs/);
 2. runs the results report (python -m results report, --group-by auto) on <out>/runs/<study> into <out>/<study>/;
@@ -32,6 +32,7 @@ Studies (sweep folders under <campaign>/runs/sweeps/):
 """
 
 import argparse
+import collections
 import contextlib
 import datetime
 import glob
@@ -169,6 +170,19 @@ def hours(seconds):
 # ---- 1. collect ------------------------------------------------------------------------------------------------
 
 
+def commit_of(rec):
+    """The code a record's run ran: its `commit` file (a restored record's), else the commit of the worktree it ran in
+    (bench/campaign.sh never moves its worktree to another commit); None outside a git checkout."""
+    known = read(os.path.join(rec, "commit"))
+    if known:
+        return known
+    cwd = read(os.path.join(rec, "cwd"))
+    if not cwd or not os.path.isdir(cwd):
+        return None
+    proc = subprocess.run(["git", "-C", cwd, "rev-parse", "HEAD"], capture_output=True, text=True)
+    return proc.stdout.strip() if proc.returncode == 0 else None
+
+
 def records(campaign, sweeps):
     """The benchmark.sh records of the sweeps (only those of the given (env, exp_name) where one is given)."""
     found = []
@@ -198,6 +212,7 @@ def records(campaign, sweeps):
                     seconds=int(seconds) if seconds and seconds.isdigit() else None,
                     host=read(os.path.join(rec, "host")),
                     run_dir=run_dir,
+                    commit=commit_of(rec),
                 )
             )
     return found
@@ -239,7 +254,7 @@ def collect(study, campaign, out, written, notes):
             if f not in files:
                 os.remove(os.path.join(dest, f))
                 notes.append(f"removed {rel(os.path.join(dest, f))}: no longer in {r['run_dir']}")
-        record = {k: r[k] for k in ("sweep", "record", "cmd", "seconds", "exit_code", "host", "run_dir")}
+        record = {k: r[k] for k in ("sweep", "record", "cmd", "seconds", "exit_code", "host", "run_dir", "commit")}
         write_json(os.path.join(dest, "record.json"), record, written, only_if_changed=True)
         copied.append(folder)
     if os.path.isdir(dest_root):  # a copy of a run that is no longer finished (or no longer this study's) goes
@@ -326,6 +341,7 @@ def wall_time(runs):
     timed = [(name, s) for name, s in recs if s is not None]
     longest = max(timed, key=lambda t: t[1]) if timed else (None, None)
     hosts = sorted({h for r in runs for h in [run_record(r).get("host")] if h})
+    commits = collections.Counter((run_record(r).get("commit") or "unknown")[:7] for r in runs)
     return {
         "runs": len(runs),
         "runs_timed": len(timed),
@@ -333,6 +349,7 @@ def wall_time(runs):
         "longest_seconds": longest[1],
         "longest_run": longest[0],
         "hosts": hosts,
+        "commits": dict(sorted(commits.items())),
     }
 
 
@@ -495,7 +512,8 @@ def summary_md(s, command, report_dir):
             "",
             f"Sum of the runs' seconds: {hours(w['seconds_total'])} over {w['runs_timed']} of {w['runs']} runs; "
             f"the longest run: {longest}. "
-            f"Hosts: {', '.join(w['hosts']) or '-'}. The campaign runs 2 runs at a time "
+            f"Hosts: {', '.join(w['hosts']) or '-'}. Code (commit: runs): "
+            f"{', '.join(f'{c}: {n}' for c, n in w['commits'].items()) or '-'}. The campaign runs 2 runs at a time "
             f"(bench/campaign.sh: two lanes of sweeps, --workers 1 each), each on OMP_NUM_THREADS={THREADS}.",
         ]
     if s.get("grad_norms"):
@@ -579,6 +597,7 @@ def restore(campaign, out, python, notes):
             "seconds": str(r["seconds"]),
             "host": r["host"],
             "run_dir": run_dir,
+            "commit": r.get("commit") or "",
             "log": f"restored by bench/paper.py --restore from {rel(os.path.dirname(path))}: the run finished on "
             f"{r['host']} in {r['seconds']} s (record {r['sweep']}/{r['record']}); its checkpoints stayed there",
             "started": "",

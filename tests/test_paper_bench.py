@@ -365,6 +365,13 @@ def test_restore_on_a_new_machine_skips_the_finished_runs(campaign, made, tmp_pa
     paper("--campaign", root, "--out", elsewhere, "--study", "mujoco")  # its td3_gpt runs are rq2's too
     os.makedirs(new)
     python = "/nowhere/bin/python"  # the new machine's: it would fail if benchmark.sh ran a restored run
+    commit = "0123456789abcdef0123456789abcdef01234567"  # the code the finished runs ran: kept through the restore
+    for path in glob.glob(os.path.join(elsewhere, "runs", "*", "*", "record.json")):
+        with open(path) as f:
+            r = json.load(f)
+        assert r["commit"] is None  # the fake campaign is no git checkout
+        with open(path, "w") as f:
+            json.dump(dict(r, commit=commit), f)
     stdout = paper("--restore", "--campaign", new, "--out", elsewhere, "--python", python)
     copies = [r for r in glob.glob(os.path.join(elsewhere, "runs", "*", "*", "record.json"))]
     assert len(copies) == 15  # 4 of study mujoco, 6 of rq2 (2 of them mujoco's, copied twice) and 5 of rq3
@@ -400,6 +407,11 @@ def test_restore_on_a_new_machine_skips_the_finished_runs(campaign, made, tmp_pa
         for s in (before[study], after):
             for key in ("runs", "report", "status", "records"):
                 s.pop(key, None)
+            (s.get("wall_time") or {}).pop("commits", None)  # the restored runs' commit (below)
         assert after == before[study], study
+    for path in glob.glob(os.path.join(elsewhere, "runs", "*", "*", "record.json")):
+        with open(path) as f:
+            assert json.load(f)["commit"] == commit
+    assert summary(elsewhere, "rq2_sharing")["wall_time"]["commits"] == {"0123456": 6}
     # a second restore leaves the finished records alone
     assert "restored 0 finished runs' records" in paper("--restore", "--campaign", new, "--out", elsewhere, "--python", python)
