@@ -2,7 +2,8 @@
 
 Every agent calls torch.set_flush_denormal(True). The reason: study 2's `--sharing shared` run (HalfCheetah-v4) slowed
 from 0.033 s of update per env step at 10k steps to 0.14 s at 80k, while its backbone collapsed. Floats below
-1.2e-38 (denormals) take a slow path in CPU kernels, and a collapsed backbone's activations and gradients hold many.
+1.2e-38 (denormals) take a slow path in CPU kernels. A collapsed shared backbone's attention scores grow to hundreds,
+so its softmax weights, and the gradients through them, hold many.
 
 For each td3_gpt.py checkpoint.pt given (one written with --save-buffer: its replay buffer is sampled), in one process:
 rounds of `--iters` TD3 updates (a critic update every step, the actor and the targets every policy_frequency steps,
@@ -16,6 +17,7 @@ the mean update times (off / on) is the saving; the rounds alternate so that the
 
 import argparse
 import glob
+import math
 import os
 import shlex
 import sys
@@ -25,6 +27,7 @@ import types
 import gymnasium as gym
 import numpy as np
 import torch
+import torch.nn.functional as F
 from benchlib import BENCH, REPO, provenance
 
 sys.path.insert(0, REPO)
@@ -93,28 +96,55 @@ def time_round(m, flush, iters):
 
 
 def denormal_share(m):
-    """With flush off: the share of nonzero values below 1.2e-38 in one update's module outputs and parameter grads."""
+    """With flush off, one critic update: the share of nonzero values below 1.2e-38 in the attention weights
+    (softmax(q k^T / sqrt(d)), as scaled_dot_product_attention computes them), the module outputs, the gradients
+    of the module outputs and the critic's parameter gradients; and the largest |attention score|."""
     torch.set_flush_denormal(False)
     reset(m)
-    counts = {"outputs": [0, 0], "grads": [0, 0]}
+    counts = {k: [0, 0] for k in ("attention", "outputs", "output_grads", "param_grads")}
+    score = [0.0]
 
-    def hook(module, inputs, output):
-        for t in output if isinstance(output, tuple) else (output,):
-            if torch.is_tensor(t) and t.is_floating_point():
-                counts["outputs"][0] += int(((t != 0) & (t.abs() < TINY)).sum())
-                counts["outputs"][1] += t.numel()
+    def count(key, t):
+        if torch.is_tensor(t) and t.is_floating_point():
+            counts[key][0] += int(((t != 0) & (t.abs() < TINY)).sum())
+            counts[key][1] += t.numel()
 
-    handles = [mod.register_forward_hook(hook) for mod in m["agent"].modules()]
+    def attention(mod, inputs):  # inputs (x, context, mask) of td3_gpt.Attention.forward
+        x, context, mask = inputs
+        with torch.no_grad():
+            B, Tq, C = x.shape
+            H = mod.n_head
+            q = F.linear(x, mod.query.weight, mod.query.bias).view(B, Tq, H, C // H).transpose(1, 2)
+            k = F.linear(context, mod.key_value.weight, mod.key_value.bias)[..., :C]
+            k = k.reshape(B, context.shape[1], H, C // H).transpose(1, 2)
+            scores = q @ k.transpose(-1, -2) / math.sqrt(C // H)
+            seen = torch.ones(Tq, context.shape[1], dtype=torch.bool).tril() if mask is None else mask
+            scores = scores.masked_fill(~seen, float("-inf"))
+            score[0] = max(score[0], float(scores[torch.isfinite(scores)].abs().max()))
+            count("attention", torch.softmax(scores, dim=-1))
+
+    def outputs(mod, inputs, out):
+        for t in out if isinstance(out, tuple) else (out,):
+            count("outputs", t)
+
+    def output_grads(mod, grad_inputs, grad_outputs):
+        for g in grad_outputs:
+            count("output_grads", g)
+
+    handles = []
+    for mod in m["agent"].modules():
+        handles += [mod.register_forward_hook(outputs), mod.register_full_backward_hook(output_grads)]
+        if isinstance(mod, td3_gpt.Attention):
+            handles.append(mod.register_forward_pre_hook(attention))
     m["agent"].zero_grad(set_to_none=True)
     batch = m["rb"].sample(m["args"].batch_size)
     td3_gpt.update_critic(m["agent"], m["target"], m["q_opt"], batch, m["args"], m["low"], m["high"])
     for p in m["agent"].critic_parameters():
-        if p.grad is not None:
-            counts["grads"][0] += int(((p.grad != 0) & (p.grad.abs() < TINY)).sum())
-            counts["grads"][1] += p.grad.numel()
+        count("param_grads", p.grad)
     for h in handles:
         h.remove()
-    return {k: (n / total if total else 0.0) for k, (n, total) in counts.items()}
+    share = {k: (n / total if total else 0.0) for k, (n, total) in counts.items()}
+    return dict(share, max_score=score[0])
 
 
 def main():
@@ -143,22 +173,29 @@ def main():
         off, on = float(np.mean(times[False])), float(np.mean(times[True]))
         run = os.path.basename(os.path.dirname(os.path.abspath(path)))
         rows.append((run, m["ckpt"]["global_step"], m["args"].sharing, off, on, share))
-        print(f"{run} step {m['ckpt']['global_step']}: {1000 * off:.1f} ms off, {1000 * on:.1f} ms on ({off / on:.2f}x)")
+        print(
+            f"{run} step {m['ckpt']['global_step']}: {1000 * off:.1f} ms off, {1000 * on:.1f} ms on ({off / on:.2f}x); "
+            f"denormal attention weights {100 * share['attention']:.2f}%, max |score| {share['max_score']:.1f}"
+        )
     lines = [
         "# Flushing denormal floats: td3_gpt.py's update on real checkpoints",
         "",
         f"Seconds of update per env step (a critic update, an actor update and a target update every "
         f"policy_frequency steps), mean of {opts.rounds} rounds of {opts.iters} updates each, flush off and on in turn "
-        f"in one process, each round from the checkpoint's weights, {opts.threads} torch thread(s). Denormal share: "
-        "the nonzero values below 1.2e-38 among one update's module outputs and critic parameter gradients, flush off.",
+        f"in one process, each round from the checkpoint's weights, {opts.threads} torch thread(s). Denormal shares, "
+        "with flush off, in one critic update: the nonzero values below 1.2e-38 among the attention weights (softmax of "
+        "the scaled scores q k^T / sqrt(d)), all module outputs, the gradients of the module outputs and the critic's "
+        "parameter gradients; max |score|: the largest scaled attention score.",
         "",
-        "| run | step | sharing | update, flush off | flush on | off / on | denormal outputs | denormal grads |",
-        "|---|---|---|---|---|---|---|---|",
+        "| run | step | sharing | update, flush off | flush on | off / on | denormal: attention weights | outputs "
+        "| output grads | parameter grads | max score |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for run, step, sharing, off, on, share in rows:
+        shares = " | ".join(f"{100 * share[k]:.2f}%" for k in ("attention", "outputs", "output_grads", "param_grads"))
         lines.append(
-            f"| {run} | {step} | {sharing} | {1000 * off:.1f} ms | {1000 * on:.1f} ms | {off / on:.2f}x "
-            f"| {100 * share['outputs']:.2f}% | {100 * share['grads']:.2f}% |"
+            f"| {run} | {step} | {sharing} | {1000 * off:.1f} ms | {1000 * on:.1f} ms | {off / on:.2f}x | {shares} "
+            f"| {share['max_score']:.1f} |"
         )
     lines += ["", "Where the campaign runs beside it, both settings share that load alike (the rounds alternate).", ""]
     lines += provenance(command, opts.threads)

@@ -35,12 +35,14 @@ def bench(checkpoint, out):
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[1] == "300" and cells[2] == "separate" and re.fullmatch(r"\d+\.\d+x", cells[5])
     assert "command: `python bench/denormal.py " in out.read_text()
-    return float(cells[6].rstrip("%")), float(cells[7].rstrip("%"))
+    shares = dict(zip(("attention", "outputs", "output_grads", "param_grads"), (float(c.rstrip("%")) for c in cells[6:10])))
+    return shares, float(cells[10])
 
 
 def test_counts_the_denormals_of_an_update(checkpoint, tmp_path):
-    outputs, grads = bench(checkpoint, tmp_path / "d.md")
-    assert outputs == 0.0 and grads == 0.0  # a young run: no value near 1e-38
+    shares, max_score = bench(checkpoint, tmp_path / "d.md")
+    assert set(shares.values()) == {0.0}  # a young run: no value near 1e-38...
+    assert 0.0 < max_score < 20.0  # ...and attention scores far from saturating the softmax
     state = torch.load(checkpoint, weights_only=True)
     w = state["agent"]["qf1.fc1.weight"]
     state["agent"]["qf1.fc1.weight"] = torch.full_like(w, 1e-39) * torch.sign(w)  # fc1's products underflow...
@@ -48,5 +50,11 @@ def test_counts_the_denormals_of_an_update(checkpoint, tmp_path):
     tiny = tmp_path / checkpoint.parent.name / "checkpoint.pt"  # the run folder's name is the table's run
     tiny.parent.mkdir()
     torch.save(state, tiny)
-    outputs, grads = bench(tiny, tmp_path / "tiny.md")
-    assert outputs > 0.0
+    shares, _ = bench(tiny, tmp_path / "tiny.md")
+    assert shares["outputs"] > 0.0 and shares["attention"] == 0.0  # the critic head's, not the backbone's
+    state = torch.load(checkpoint, weights_only=True)
+    for name in [n for n in state["agent"] if n.startswith("critic_backbone.") and ".attn.query." in n]:
+        state["agent"][name] = state["agent"][name] * 300.0  # scores 300x: a saturated softmax, as a collapsed backbone's
+    torch.save(state, tiny)
+    shares, max_score = bench(tiny, tmp_path / "saturated.md")
+    assert shares["attention"] > 0.0 and max_score > 100.0
