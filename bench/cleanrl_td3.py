@@ -2,7 +2,8 @@
 writes it (two Q modules, a per-parameter Polyak loop, Adam's default implementation, a replay buffer of
 (obs, next_obs, action, reward, done) rows), written here from that description. Not an agent of this project:
 bench/flop_bound.py --cleanrl times it beside td3_mlp.py with the same charts/update_time measure (seconds of update
-per env step, averaged over --log-freq updates), so the two are compared like with like.
+per env step, averaged over --log-freq updates), so the two are compared like with like. It logs its training
+episodes' returns (charts/episodic_return), so that it is also an independent check of td3_mlp.py's learning.
 
     python bench/cleanrl_td3.py --env-id HalfCheetah-v4 --total-timesteps 2000 --learning-starts 1000
 """
@@ -116,6 +117,7 @@ if __name__ == "__main__":
     env.action_space.seed(args.seed)
     obs, _ = env.reset(seed=args.seed)
     size, update_seconds, updates = 0, 0.0, 0
+    episode_return, episode_length = 0.0, 0
     for global_step in range(1, args.total_timesteps + 1):
         if global_step <= args.learning_starts:
             action = env.action_space.sample()
@@ -127,6 +129,11 @@ if __name__ == "__main__":
         next_obs, reward, terminated, truncated, _ = env.step(action)
         rows[size % args.buffer_size] = (obs, next_obs, action, reward, float(terminated))
         size += 1
+        episode_return, episode_length = episode_return + float(reward), episode_length + 1
+        if terminated or truncated:  # the training episodes' returns: a learning yardstick for td3_mlp.py as well
+            writer.add_scalar("charts/episodic_return", episode_return, global_step)
+            writer.add_scalar("charts/episodic_length", episode_length, global_step)
+            episode_return, episode_length = 0.0, 0
         obs = env.reset()[0] if terminated or truncated else next_obs
         if global_step > args.learning_starts:
             start = time.time()
