@@ -574,8 +574,7 @@ def restore(campaign, out, python, notes):
         if r.get("exit_code") != "0":
             continue
         env_exp_seed, old_hash = r["record"].rsplit("__", 1)
-        first, rest = r["cmd"].split(" ", 1)
-        cmd = shlex.quote(python) + " " + rest if python else r["cmd"]
+        cmd = shlex.quote(python) + " " + r["cmd"].split(" ", 1)[1]  # the same command line under this python
         digest = hashlib.md5(cmd.encode()).hexdigest()[:8]  # benchmark.sh: printf '%s' "$line" | md5sum | cut -c1-8
         rec = os.path.join(campaign, "runs", "sweeps", r["sweep"], f"{env_exp_seed}__{digest}")
         if rec in seen:  # a run two studies share (study 1's separate runs are study 2's)
