@@ -8,8 +8,9 @@ so its softmax weights, and the gradients through them, hold many.
 For each td3_gpt.py checkpoint.pt given (one written with --save-buffer: its replay buffer is sampled), in one process:
 rounds of `--iters` TD3 updates (a critic update every step, the actor and the targets every policy_frequency steps,
 as td3_gpt.py does), flush off and on in turn, each round from the checkpoint's own weights and optimizer state; then,
-with flush off, the share of denormal values in one update's module outputs and parameter gradients. The ratio of
-the mean update times (off / on) is the saving; the rounds alternate so that the machine's load hits both alike.
+with flush off, the share of denormal values in one critic update's attention weights, module outputs, output
+gradients and parameter gradients, and its largest attention score. The ratio of the mean update times (off / on)
+is the saving; the rounds alternate so that the machine's load hits both alike.
 
     python bench/denormal.py CHECKPOINT...   # writes bench/results/denormal.md
     python bench/denormal.py                 # the newest checkpoint.pt of each td3_gpt HalfCheetah-v4 campaign run
