@@ -31,10 +31,11 @@ lane() {  # lane NAME STUDY...: the studies' sweeps one after another, one run a
         sweeps/$study.sh --workers 1 || echo "=== $study: some runs failed (see above)"
     done 2>&1 | sed -u "s/^/[$name] /"
 }
-# about 20 core-hours each, from td3_gpt's 55 ms per env step with both cores busy: lane 1 studies 4a (15 short runs),
-# 3 (10 runs of 50k, every_token's update 3.5x as long) and 2 (6 of 100k); lane 2 studies 1 (15 of 100k, 9 of them the
-# cheaper td3_mlp and td3_lstm) and 4b (6 of 50k)
-lane 1 cpu_rq1_pendulum_p cpu_rq3_slicing cpu_rq2_sharing &
-lane 2 cpu_compare_mujoco cpu_rq1_hopper_p &
+# the lanes' work, from the finished runs' wall times with both cores busy: lane 1 studies 4a (15 short runs, 4 h),
+# 3 (10 runs of 50k, 7 h), 2 (6 runs of 100k: about 1.3 h each with denormals flushed) and 4b (6 runs of 50k); lane 2
+# study 1 (6 td3_gpt runs of about 1.3 h, 6 td3_mlp runs of about 15 min, and 3 td3_lstm runs of 4 h or more: its
+# update takes about 0.25 s per env step, an LSTM's backward over the 10-step window being most of it)
+lane 1 cpu_rq1_pendulum_p cpu_rq3_slicing cpu_rq2_sharing cpu_rq1_hopper_p &
+lane 2 cpu_compare_mujoco &
 wait
 echo "=== campaign done $(date -Is)"
