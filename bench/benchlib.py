@@ -79,3 +79,11 @@ def provenance(command, threads):
         f"- date: {now}",
         "",
     ]
+
+
+def write_report(path, lines, command):
+    """Write a benchmark's markdown report (its lines, then a newline) and say where, with the command that made it."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print(f"wrote {os.path.relpath(path, REPO)}\ncommand: {command}")

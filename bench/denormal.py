@@ -29,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn.functional as F
-from benchlib import BENCH, REPO, provenance
+from benchlib import BENCH, REPO, provenance, write_report
 
 sys.path.insert(0, REPO)
 import td3_gpt  # noqa: E402
@@ -200,10 +200,7 @@ def main():
         )
     lines += ["", "Where the campaign runs beside it, both settings share that load alike (the rounds alternate).", ""]
     lines += provenance(command, opts.threads)
-    os.makedirs(os.path.dirname(opts.out), exist_ok=True)
-    with open(opts.out, "w") as f:
-        f.write("\n".join(lines) + "\n")
-    print(f"wrote {os.path.relpath(opts.out, REPO)}\ncommand: {command}")
+    write_report(opts.out, lines, command)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ import subprocess
 import sys
 import tempfile
 
-from benchlib import BENCH, REPO, curve, load_scalars, provenance
+from benchlib import BENCH, REPO, curve, load_scalars, provenance, write_report
 
 TIMING = ("charts/SPS", "charts/update_time")
 # (script, flags): every agent and switch of the campaign's sweeps (sweeps/cpu_*.sh), at their own defaults
@@ -111,10 +111,7 @@ def main():
         what = "none" if not diffs else "; ".join(f"{t}: {why}" for t, why in diffs[:3]) + (" ..." if len(diffs) > 3 else "")
         lines.append(f"| {script} | `{flags}` | {tags} | {values} | {what} |")
     lines += [""] + provenance(command, 1)
-    os.makedirs(os.path.dirname(opts.out), exist_ok=True)
-    with open(opts.out, "w") as f:
-        f.write("\n".join(lines) + "\n")
-    print(f"wrote {os.path.relpath(opts.out, REPO)}\ncommand: {command}")
+    write_report(opts.out, lines, command)
 
 
 if __name__ == "__main__":
