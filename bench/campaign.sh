@@ -9,12 +9,16 @@
 # in bench/results/paper/runs/ (bench/paper.py --restore), so that only the others run; FRESH=1 runs every run anew.
 #   nohup bench/campaign.sh [COMMIT] > bench/work/campaign.log 2>&1 &   # COMMIT: default HEAD for a new worktree
 #   python bench/paper.py                                              # the reports (bench/results/paper/)
+#   DRY_RUN=1 bench/campaign.sh                                        # each lane's runs, from this checkout
 set -euo pipefail
 cd "$(dirname "$0")/.."
 REPO="$PWD"
 WORKTREE="$REPO/bench/work/campaign"
 export PYTHON="${PYTHON:-$REPO/.venv/bin/python}" OMP_NUM_THREADS=1
-if [[ ! -d "$WORKTREE" ]]; then
+dry=()
+if [[ "${DRY_RUN:-0}" == 1 ]]; then
+    dry=(--dry-run)  # print the runs each lane would start, from this checkout's sweeps; nothing runs
+elif [[ ! -d "$WORKTREE" ]]; then
     git worktree add --detach "$WORKTREE" "${1:-HEAD}"
     [[ "${FRESH:-0}" == 1 ]] || "$PYTHON" bench/paper.py --restore --campaign "$WORKTREE" --python "$PYTHON"
 elif [[ $# -gt 0 && "$(git -C "$WORKTREE" rev-parse HEAD)" != "$(git rev-parse "$1")" ]]; then
@@ -22,20 +26,23 @@ elif [[ $# -gt 0 && "$(git -C "$WORKTREE" rev-parse HEAD)" != "$(git rev-parse "
         "its runs would continue under other code; remove the worktree to start a new campaign" >&2
     exit 2
 fi
-cd "$WORKTREE"
-lane() {  # lane NAME STUDY...: the studies' sweeps one after another, one run at a time
-    local name="$1" study
+[[ ${#dry[@]} -gt 0 ]] || cd "$WORKTREE"
+lane() {  # lane NAME STUDY[:SEED,SEED...]...: the studies' sweeps (or those seeds of them) in turn, one run at a time
+    local name="$1" study seeds
     shift
     for study in "$@"; do
+        seeds=()
+        if [[ "$study" == *:* ]]; then IFS=, read -r -a seeds <<< "${study#*:}"; seeds=(--seeds "${seeds[@]}"); fi
         echo "=== $study $(date -Is) (worktree at $(git rev-parse --short HEAD))"
-        sweeps/$study.sh --workers 1 || echo "=== $study: some runs failed (see above)"
+        sweeps/${study%%:*}.sh --workers 1 "${seeds[@]}" "${dry[@]}" || echo "=== $study: some runs failed (see above)"
     done 2>&1 | sed -u "s/^/[$name] /"
 }
-# the lanes' work, from the finished runs' wall times with both cores busy: lane 1 studies 4a (15 short runs, 4 h),
-# 3 (10 runs of 50k, 7 h), 2 (6 runs of 100k: about 1.3 h each with denormals flushed) and 4b (6 runs of 50k); lane 2
-# study 1 (6 td3_gpt runs of about 1.3 h, 6 td3_mlp runs of about 15 min, and 3 td3_lstm runs of 4 h or more: its
-# update takes about 0.25 s per env step, an LSTM's backward over the 10-step window being most of it)
-lane 1 cpu_rq1_pendulum_p cpu_rq3_slicing cpu_rq2_sharing cpu_rq1_hopper_p &
-lane 2 cpu_compare_mujoco &
+# the lanes' work, from the finished runs' wall times with both cores busy: studies 4a (15 short runs, 4 h), 3 (10
+# runs of 50k, 7 h) and 2 (6 runs of 100k, about 1.3 h each with denormals flushed) in lane 1; study 1's 6 td3_gpt
+# runs (about 1.3 h each) and 6 td3_mlp runs (about 15 min) in lane 2. Study 1's 3 td3_lstm runs take about 5 h each
+# (its update: about 0.25 s per env step, an LSTM's backward over the 10-step window being most of it), so each lane
+# gets some of them, and of study 4b's 6 runs of 50k, by seed: the two lanes never share a run
+lane 1 cpu_rq1_pendulum_p cpu_rq3_slicing cpu_rq2_sharing cpu_compare_mujoco:3 cpu_rq1_hopper_p:3 &
+lane 2 cpu_compare_mujoco:1,2 cpu_rq1_hopper_p:1,2 &
 wait
 echo "=== campaign done $(date -Is)"

@@ -366,15 +366,34 @@ def test_there_is_a_sweep_file_for_each_study():
         assert f"{study}.sh" in names
 
 
-def test_the_campaign_lanes_run_every_cpu_scale_study_once():
-    """bench/campaign.sh's two lanes run at once: a sweep in both would start its runs twice, one in neither never."""
-    with open(os.path.join(REPO, "bench", "campaign.sh")) as f:
-        lanes = [line.split()[2:-1] for line in f if line.startswith("lane ") and line.rstrip().endswith("&")]
-    assert len(lanes) == 2 and all(lanes)
-    studies = [s for lane in lanes for s in lane]
-    assert len(studies) == len(set(studies)), studies
-    cpu_sweeps = {os.path.basename(p)[: -len(".sh")] for p in SWEEP_FILES if os.path.basename(p).startswith("cpu_")}
-    assert set(studies) == cpu_sweeps
+def test_the_campaign_lanes_run_every_cpu_scale_run_once():
+    """bench/campaign.sh's two lanes run at once, a sweep or some seeds of it each: a run in both would start twice,
+    one in neither never. Its dry run (the lanes' real sweep calls with --dry-run) must plan each run of every
+    sweeps/cpu_*.sh exactly once, in one lane or the other, and both lanes must have work."""
+    env = dict(ENV, PYTHON=sys.executable)
+    out = subprocess.run(
+        ["bash", os.path.join(REPO, "bench", "campaign.sh")],
+        env=dict(env, DRY_RUN="1"),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    lanes = {"1": [], "2": []}
+    for line in out.stdout.splitlines():
+        lane, _, rest = line.partition(" ")
+        if lane != "===" and not rest.startswith("==="):  # not a sweep's or the campaign's start and end
+            lanes[lane.strip("[]")].append(rest)
+    assert all(lanes.values()), lanes
+    planned = lanes["1"] + lanes["2"]
+    assert len(planned) == len(set(planned)), sorted(r for r in planned if planned.count(r) > 1)[:2]
+    every = []
+    for path in SWEEP_FILES:
+        if os.path.basename(path).startswith("cpu_"):
+            sweep = subprocess.run(["bash", path, "--dry-run"], env=env, capture_output=True, text=True, timeout=120)
+            assert sweep.returncode == 0, sweep.stderr
+            every += sweep.stdout.splitlines()
+    assert sorted(planned) == sorted(every)
 
 
 @pytest.mark.parametrize("path", SWEEP_FILES, ids=os.path.basename)
