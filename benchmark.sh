@@ -51,7 +51,8 @@ again. A run that did not finish (killed, a job's time limit, a preemption, a re
 continues from the newest checkpoint.pt in its run folder (`--resume`: the same folder, the same
 tensorboard log, the steps after that checkpoint dropped from it), so give sweeps whose runs
 take hours `--save-model --save-buffer --checkpoint-freq N`; without a checkpoint it starts
-again. A failed run does not stop the others; failures are listed at the end and the exit status
+again; the agents write one at the step where SIGTERM (a time limit's, a preemption's) stops
+them. A failed run does not stop the others; failures are listed at the end and the exit status
 is then 1. With --slurm every array task may be requeued: a preempted task continues when it
 runs again, and with --time a task requeues itself 5 minutes before its time limit.
 Each run gets OMP_NUM_THREADS=1 unless it is set (with --slurm: --cpus).

@@ -60,11 +60,14 @@ Choices the paper leaves open, made here:
   * --resume continues a run with the checkpoint's own arguments except --cuda (this machine's choice); continuing the
     online phase needs the replay in the checkpoint (--save-buffer); a run resumed during pretraining re-reads
     --pretrain-buffer.
+  * SIGTERM (a job's time limit, a preemption, `kill`) ends the run after the pretraining update or the online
+    iteration it is in, with a checkpoint of it under --save-model (exit status 143), so --resume loses no work.
 """
 
 import math
 import os
 import random
+import signal
 import sys
 import time
 from dataclasses import asdict, dataclass, fields, replace
@@ -787,6 +790,26 @@ def stop_run(global_step, what, last_checkpoint):
     )
 
 
+def stop_requests():
+    """SIGTERM (a job's time limit, a SLURM preemption, `kill PID`) asks the run to stop: the returned list gets the
+    signal, and the loop ends the step it is in (never stopping in mid-update), checkpoints it with --save-model, and
+    exits."""
+    received = []
+    signal.signal(signal.SIGTERM, lambda signum, frame: received.append(signum))
+    return received
+
+
+def exit_on_request(where, last_checkpoint):
+    """The end of a run that SIGTERM stopped: one line that names the checkpoint to --resume from, and exit status 143
+    (a shell's status for a process that SIGTERM ended: sweeps count the run as not finished and continue it)."""
+    print(
+        f"{os.path.basename(__file__)}: stopped by SIGTERM at {where}: "
+        + (f"continue with --resume {last_checkpoint}" if last_checkpoint else "no checkpoint (no --save-model)"),
+        file=sys.stderr,
+    )
+    raise SystemExit(128 + signal.SIGTERM)
+
+
 def save_checkpoint(path, *, model, optimizer, scheduler, temperature_optimizer, args, run_name, progress, stats, replay=None):
     """Write atomically: into a temporary file in the same folder, flushed and fsynced, then renamed over path, so the previous
     checkpoint stays whole until the new one is complete (a kill or a full disk mid-write loses nothing)."""
@@ -959,6 +982,7 @@ if __name__ == "__main__":
 
     start_time = time.time()
     last_progress, last_return, last_checkpoint = start_time, float("nan"), args.resume
+    stop_requested = stop_requests()
     env_seed = args.seed + progress["iteration"]  # the first reset of this process; a resumed run does not replay episodes
 
     def log_episode(traj, global_step):
@@ -1075,9 +1099,13 @@ if __name__ == "__main__":
                     f"pretraining update {step}/{args.pretrain_updates} | {rate:.1f} updates/s | "
                     f"nll {out['losses/nll'].item():.3f} | temperature {out['losses/temperature'].item():.4f}"
                 )
-            if args.save_model and step % args.pretrain_checkpoint_freq == 0:
+            if args.save_model and (step % args.pretrain_checkpoint_freq == 0 or stop_requested):
                 pretrain_writer.flush()
                 checkpoint_now(f"runs/{run_name}/checkpoint.pt")
+            if stop_requested:  # SIGTERM: the update is whole, and checkpointed with --save-model
+                pretrain_writer.close()
+                writer.close()
+                exit_on_request(f"pretraining update {step}", last_checkpoint)
         pretrain_writer.close()
         log_eval(progress["global_step"])  # the pretrained policy, before any online step
 
@@ -1134,8 +1162,11 @@ if __name__ == "__main__":
         if (args.eval_freq > 0 and global_step // args.eval_freq > before // args.eval_freq) or done:
             log_eval(global_step)
 
-        if args.save_model and global_step // args.checkpoint_freq > before // args.checkpoint_freq:
+        if args.save_model and (global_step // args.checkpoint_freq > before // args.checkpoint_freq or stop_requested):
             checkpoint_now(f"runs/{run_name}/checkpoint.pt")
+        if stop_requested:  # SIGTERM: the iteration (its episode and updates) is whole, and checkpointed with --save-model
+            writer.close()
+            exit_on_request(f"step {global_step}", last_checkpoint)
 
     if args.save_model:
         model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"

@@ -20,10 +20,13 @@ Choices the paper leaves open, made here:
   * Losses and gradient norms are averaged over the updates of an iteration (CleanRL logs the last minibatch's).
   * Evaluation runs a fresh stream for each evaluation.
   * --resume continues a run with the checkpoint's own arguments; the envs start a fresh episode.
+  * SIGTERM (a job's time limit, a preemption, `kill`) ends the run after the iteration (rollout and update) it is
+    in, with a checkpoint of it under --save-model (exit status 143), so --resume loses no step.
 """
 
 import os
 import random
+import signal
 import sys
 import time
 from dataclasses import asdict, dataclass, fields, replace
@@ -685,6 +688,26 @@ def stop_run(global_step, what, last_checkpoint):
     )
 
 
+def stop_requests():
+    """SIGTERM (a job's time limit, a SLURM preemption, `kill PID`) asks the run to stop: the returned list gets the
+    signal, and the loop ends the iteration it is in (never stopping in mid-update), checkpoints it with --save-model,
+    and exits."""
+    received = []
+    signal.signal(signal.SIGTERM, lambda signum, frame: received.append(signum))
+    return received
+
+
+def exit_on_request(where, last_checkpoint):
+    """The end of a run that SIGTERM stopped: one line that names the checkpoint to --resume from, and exit status 143
+    (a shell's status for a process that SIGTERM ended: sweeps count the run as not finished and continue it)."""
+    print(
+        f"{os.path.basename(__file__)}: stopped by SIGTERM at {where}: "
+        + (f"continue with --resume {last_checkpoint}" if last_checkpoint else "no checkpoint (no --save-model)"),
+        file=sys.stderr,
+    )
+    raise SystemExit(128 + signal.SIGTERM)
+
+
 def save_checkpoint(path, *, agent, optimizer, normalizer, rb, args, run_name, global_step):
     """Write atomically: into a temporary file in the same folder, flushed and fsynced, then renamed over path, so the previous
     checkpoint stays whole until the new one is complete (a kill or a full disk mid-write loses nothing)."""
@@ -864,6 +887,7 @@ if __name__ == "__main__":
 
     start_time = time.time()
     last_progress, last_return, last_checkpoint = start_time, float("nan"), args.resume
+    stop_requested = stop_requests()
 
     # TRY NOT TO MODIFY: start the game
     obs, _ = envs.reset(seed=args.seed + start_iteration)  # a resumed run does not replay the first episodes
@@ -960,7 +984,7 @@ if __name__ == "__main__":
                 writer.add_scalar(f"eval/early_reward_{k:02d}", r, global_step)
             print(f"eval at step {global_step}: eval/episodic_return {returns.mean():.2f} +- {returns.std():.2f}")
 
-        if args.save_model and global_step % args.checkpoint_freq < batch_size:
+        if args.save_model and (global_step % args.checkpoint_freq < batch_size or stop_requested):
             bad = nonfinite(list(agent.named_parameters()))
             if bad:  # the weights went non-finite since the last iteration's log: keep the last good checkpoint
                 stop_run(global_step, "weights " + ", ".join(bad[:4]), last_checkpoint)
@@ -976,6 +1000,9 @@ if __name__ == "__main__":
                 run_name=run_name,
                 global_step=global_step,
             )
+        if stop_requested:  # SIGTERM: the iteration is whole, and checkpointed with --save-model
+            writer.close()
+            exit_on_request(f"step {global_step}", last_checkpoint)
 
     if args.save_model:
         bad = nonfinite(list(agent.named_parameters()))

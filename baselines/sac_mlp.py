@@ -42,12 +42,15 @@ Choices the paper leaves open, made here:
     eval/success_once (success at any step of an episode) and eval/success_at_end (at its last step).
   * Evaluation runs a fresh stream for each evaluation.
   * --resume continues a run with the checkpoint's own arguments; the envs start a fresh episode.
+  * SIGTERM (a job's time limit, a preemption, `kill`) ends the run after the step it is in, with a checkpoint of
+    that step under --save-model (exit status 143), so --resume loses no step.
 """
 
 import copy
 import math
 import os
 import random
+import signal
 import sys
 import time
 from dataclasses import asdict, dataclass, fields, replace
@@ -884,6 +887,26 @@ def stop_run(global_step, what, last_checkpoint):
     )
 
 
+def stop_requests():
+    """SIGTERM (a job's time limit, a SLURM preemption, `kill PID`) asks the run to stop: the returned list gets the
+    signal, and the loop ends the step it is in (never stopping in mid-update), checkpoints it with --save-model, and
+    exits."""
+    received = []
+    signal.signal(signal.SIGTERM, lambda signum, frame: received.append(signum))
+    return received
+
+
+def exit_on_request(where, last_checkpoint):
+    """The end of a run that SIGTERM stopped: one line that names the checkpoint to --resume from, and exit status 143
+    (a shell's status for a process that SIGTERM ended: sweeps count the run as not finished and continue it)."""
+    print(
+        f"{os.path.basename(__file__)}: stopped by SIGTERM at {where}: "
+        + (f"continue with --resume {last_checkpoint}" if last_checkpoint else "no checkpoint (no --save-model)"),
+        file=sys.stderr,
+    )
+    raise SystemExit(128 + signal.SIGTERM)
+
+
 def save_checkpoint(
     path, *, agent, target, actor_optimizer, q_optimizer, log_alpha, a_optimizer, args, run_name, global_step, rb=None
 ):
@@ -1095,6 +1118,7 @@ if __name__ == "__main__":
     last_progress, last_return, last_checkpoint = start_time, float("nan"), args.resume
     stats_sum, stats_count, n_updates, update_seconds, update_steps = {}, {}, 0, 0.0, 0
     global_update, update_credit = 0, 0.0
+    stop_requested = stop_requests()
 
     # TRY NOT TO MODIFY: start the game
     obs, _ = envs.reset(seed=args.seed + start_iteration)  # a resumed run does not replay the first episodes
@@ -1188,7 +1212,7 @@ if __name__ == "__main__":
                 writer.add_scalar("eval/success_at_end", np.nanmean(success[:, 1]), global_step)
             print(f"eval at step {global_step}: eval/episodic_return {returns.mean():.2f} +- {returns.std():.2f}")
 
-        if args.save_model and global_step % args.checkpoint_freq < args.num_envs:
+        if args.save_model and (global_step % args.checkpoint_freq < args.num_envs or stop_requested):
             bad = nonfinite(list(agent.named_parameters()) + list(target.named_parameters()))
             if bad:  # the weights went non-finite since the last log window: keep the last good checkpoint
                 stop_run(global_step, "weights " + ", ".join(bad[:4]), last_checkpoint)
@@ -1207,6 +1231,9 @@ if __name__ == "__main__":
                 global_step=global_step,
                 rb=rb if args.save_buffer else None,
             )
+        if stop_requested:  # SIGTERM: the step is whole, and checkpointed with --save-model
+            writer.close()
+            exit_on_request(f"step {global_step}", last_checkpoint)
 
     if args.save_model:
         bad = nonfinite(list(agent.named_parameters()) + list(target.named_parameters()))

@@ -12,6 +12,7 @@ import math
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -520,6 +521,43 @@ def test_pretrained_run_reaches_pretraining_eval_and_checkpoint(source, tmp_path
     resumed = load(os.path.join(run_dir, "odt.cleanrl_model"))
     assert (resumed["pretrain_step"], resumed["global_step"]) == (6, 400)
     assert resumed["scheduler"]["last_epoch"] == 6 + 2 * 4  # pretraining and online updates, none twice
+
+
+def test_sigterm_during_pretraining_checkpoints_the_update_it_ends(source, tmp_path):
+    """SIGTERM in pretraining: the update in progress ends, is checkpointed (off the --pretrain-checkpoint-freq
+    schedule as it comes), and the run exits 143 naming the checkpoint (the online loop's stop: test_robustness.py)."""
+    model = os.path.join(source.run_dir(), "src.cleanrl_model")
+    flags = [*TINY, "--pretrain-buffer", model, "--pretrain-updates", "100000", "--pretrain-checkpoint-freq", "150"]
+    flags += ["--total-timesteps", "400", "--save-model", "--save-buffer"]
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1", OMP_NUM_THREADS="1", WANDB_MODE="offline")
+    proc = subprocess.Popen(
+        [sys.executable, PATHS["odt"], *flags],
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.time() + RUN_TIMEOUT_S
+        while not list(tmp_path.glob("runs/*/checkpoint.pt")):  # pretraining runs (its first checkpoint, update 150)
+            assert proc.poll() is None and time.time() < deadline, "the run ended or stalled before its first checkpoint"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 128 + signal.SIGTERM, err[-3000:]
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    match = re.fullmatch(
+        rf"odt\.py: stopped by SIGTERM at pretraining update (\d+): continue with --resume runs/{run_dir.name}/checkpoint\.pt",
+        err.strip().splitlines()[-1],
+    )
+    assert match, err[-3000:]
+    saved = load(run_dir / "checkpoint.pt")
+    assert saved["pretrain_step"] == int(match.group(1)) >= 150 and saved["global_step"] == 0
+    logged = [s for s, _ in scalars(str(run_dir / "pretrain"))["pretrain/nll"]]  # every 100 updates
+    assert logged and max(logged) <= saved["pretrain_step"]  # the log ends at the checkpointed update
 
 
 @pytest.fixture(scope="module")

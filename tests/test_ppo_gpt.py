@@ -222,7 +222,8 @@ CONDITIONINGS = [
 
 
 def test_gpt_backbone_is_td3_gpts():
-    for name in ("Window", "Attention", "Block", "GPT", "nonfinite", "nonfinite_env_output", "stop_run", "load_checkpoint"):
+    shared = ("Window", "Attention", "Block", "GPT", "nonfinite", "nonfinite_env_output", "stop_run", "stop_requests")
+    for name in (*shared, "exit_on_request", "load_checkpoint"):
         assert code_of(getattr(ppo_gpt, name)) == code_of(getattr(td3_gpt, name)), name
 
 

@@ -151,7 +151,7 @@ def test_lstm_agent_is_its_gpt_sibling_but_for_the_network(algo):
     )
     assert main_block(lstm) == main_block(gpt)
     assert module_statements(lstm) == module_statements(gpt)
-    assert [i for i in imports(lstm) if i != "import sys"] == [i for i in imports(gpt) if i != "import sys"]
+    assert imports(lstm) == imports(gpt)
     # Args: the GPT's backbone fields give way to the LSTM's; every other field keeps its default
     ours_f, theirs_f = arg_fields(lstm), arg_fields(gpt)
     kept = [f for f in theirs_f if f not in GPT_BACKBONE_FIELDS]
@@ -183,6 +183,8 @@ def test_ppo_gru_shares_ppo_gpts_code():
         "nonfinite",
         "nonfinite_env_output",
         "stop_run",
+        "stop_requests",
+        "exit_on_request",
         "save_checkpoint",
         "load_checkpoint",
     ):
@@ -210,7 +212,7 @@ def test_ppo_gru_shares_ppo_gpts_code():
     assert len(removed) == 4 and len(added) == 6, (removed, added)
     assert "rb.carry(hidden.cpu().numpy())" in [a.strip() for a in added]  # the GRU states the next step starts from
     assert module_statements("ppo_gru") == module_statements("ppo_gpt")
-    assert [i for i in imports("ppo_gru") if i != "import sys"] == [
+    assert imports("ppo_gru") == [
         i for i in imports("ppo_gpt") if i != "import torch.nn.functional as F"
     ]  # attention's, not needed by a GRU
     # the heads are PPO-GPT's, on the GRU's width

@@ -1,9 +1,11 @@
 """Runs that never lose work (td3_gpt.py; the other agents share this code, pinned by the sibling tests): a stop on
 the first non-finite value with the last checkpoint intact, atomic checkpoint writes, one-line errors for files that
 are not this script's checkpoints, a replay buffer that cannot fit refused before any env is made, and a run killed
-with SIGKILL that --resume continues at its checkpoint's step with the buffer restored."""
+with SIGKILL that --resume continues at its checkpoint's step with the buffer restored, and SIGTERM that stops a run
+after its step with a checkpoint of that step."""
 
 import os
+import re
 import runpy
 import signal
 import subprocess
@@ -246,6 +248,78 @@ def test_a_replay_buffer_that_cannot_fit_is_refused_before_any_env(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------- a real kill -9
+PENDULUM = ["--env-id", "Pendulum-v1", "--eval-freq", "0", "--eval-episodes", "1", "--no-cuda", "--save-model"]
+# one agent of each loop: TD3's and SAC's (their siblings' main blocks are pinned to them), PPO's and ODT's; each run
+# long enough to be stopped between its first scheduled checkpoint and its end
+SIGTERM_RUNS = {
+    "td3_gpt.py": [*TINY, "--total-timesteps", "3000", "--learning-starts", "100", "--log-freq", "10"],
+    "sac_gpt.py": [
+        *("--total-timesteps", "3000", "--learning-starts", "100", "--batch-size", "16", "--buffer-size", "4000"),
+        *("--d-model", "16", "--n-head", "2", "--d-ff", "32", "--head-hidden", "32", "--context-len", "4"),
+        *("--log-freq", "10", "--save-buffer"),
+    ],
+    "ppo_gpt.py": [
+        *("--total-timesteps", "3840", "--num-envs", "2", "--num-steps", "64", "--num-minibatches", "4"),
+        *("--update-epochs", "2", "--d-model", "16", "--n-head", "2", "--d-ff", "32", "--head-hidden", "16"),
+        *("--context-len", "4"),
+    ],
+    "baselines/odt.py": [
+        *("--total-timesteps", "3000", "--prefill-episodes", "2", "--d-model", "16", "--n-layer", "1", "--n-head", "2"),
+        *("--batch-size", "8", "--context-len", "6", "--eval-context-len", "3", "--updates-per-rollout", "4"),
+        "--save-buffer",
+    ],
+}
+
+
+@pytest.mark.parametrize("script", list(SIGTERM_RUNS))
+def test_sigterm_ends_the_run_after_its_step_with_a_checkpoint_of_that_step(script, tmp_path):
+    """A job's time limit or a preemption sends SIGTERM: the run finishes the step (the iteration) it is in,
+    checkpoints it, exits 143 naming that checkpoint, and --resume continues from there: no step lost, none twice."""
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+    def logged_steps(events):
+        return [e.step for e in EventFileLoader(str(events)).Load() if e.HasField("summary")]
+
+    name = os.path.basename(script)
+    command = [sys.executable, os.path.join(ROOT, script), *PENDULUM, *SIGTERM_RUNS[script], "--checkpoint-freq", "600"]
+    proc = subprocess.Popen(command, cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 240
+        while not list(tmp_path.glob("runs/*/checkpoint.pt")):  # the loop runs (its first scheduled checkpoint)
+            assert proc.poll() is None and time.time() < deadline, "the run ended or stalled before its first checkpoint"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 128 + signal.SIGTERM, err[-3000:]
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    last = err.strip().splitlines()[-1]
+    assert last.startswith(f"{name}: stopped by SIGTERM at step "), err[-3000:]
+    step = int(last.split(" at step ")[1].split(":")[0])
+    assert last.endswith(f": continue with --resume runs/{run_dir.name}/checkpoint.pt")
+    saved = torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert saved["global_step"] == step and 600 <= step < int(command[command.index("--total-timesteps") + 1])
+    (stopped,) = run_dir.glob("events.out.tfevents.*")
+    assert max(logged_steps(stopped)) <= step  # the log ends at the checkpointed step
+
+    resumed = subprocess.run(
+        [sys.executable, os.path.join(ROOT, script), "--resume", str(run_dir / "checkpoint.pt")],
+        cwd=tmp_path,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert re.search(rf"^resumed \S+ at step {step}\b", resumed.stdout, re.M), resumed.stdout[-3000:]
+    (model,) = run_dir.glob("*.cleanrl_model")
+    final = torch.load(model, map_location="cpu", weights_only=True)
+    assert final["global_step"] == int(command[command.index("--total-timesteps") + 1])
+    (continued,) = set(run_dir.glob("events.out.tfevents.*")) - {stopped}
+    assert min(logged_steps(continued)) > step  # the continued run redid no step
+
+
 def test_a_run_killed_with_sigkill_resumes_at_its_checkpoint_with_the_buffer(tmp_path):
     flags = [
         *TINY,

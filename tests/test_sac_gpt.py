@@ -288,6 +288,8 @@ def test_backbone_buffer_and_heads_are_td3_gpts_verbatim():
         "nonfinite",
         "nonfinite_env_output",
         "stop_run",
+        "stop_requests",
+        "exit_on_request",
         "load_checkpoint",
     ):
         assert sac[name] == td3[name], f"{name} differs from td3_gpt.py's"

@@ -479,6 +479,8 @@ def test_rgb_agent_keeps_sac_gpts_code_where_rgb_needs_no_change():
         "check_memory",
         "nonfinite",
         "stop_run",
+        "stop_requests",
+        "exit_on_request",
         "save_checkpoint",
         "load_checkpoint",
         "SequenceReplayBuffer._window_starts",
@@ -557,6 +559,8 @@ SHARED_WITH_RGB = [
     "nonfinite",
     "nonfinite_env_output",
     "stop_run",
+    "stop_requests",
+    "exit_on_request",
     "save_checkpoint",
     "load_checkpoint",
 ]
