@@ -524,8 +524,8 @@ def test_pretrained_run_reaches_pretraining_eval_and_checkpoint(source, tmp_path
 
 
 def test_sigterm_during_pretraining_checkpoints_the_update_it_ends(source, tmp_path):
-    """SIGTERM in pretraining: the update in progress ends, is checkpointed (off the --pretrain-checkpoint-freq
-    schedule as it comes), and the run exits 143 naming the checkpoint (the online loop's stop: test_robustness.py)."""
+    """SIGTERM in pretraining: the update in progress ends and is checkpointed, wherever --pretrain-checkpoint-freq
+    would put the next checkpoint, and the run exits 143 naming it (the online loop's stop: test_robustness.py)."""
     model = os.path.join(source.run_dir(), "src.cleanrl_model")
     flags = [*TINY, "--pretrain-buffer", model, "--pretrain-updates", "100000", "--pretrain-checkpoint-freq", "150"]
     flags += ["--total-timesteps", "400", "--save-model", "--save-buffer"]

@@ -252,7 +252,11 @@ PENDULUM = ["--env-id", "Pendulum-v1", "--eval-freq", "0", "--eval-episodes", "1
 # one agent of each loop: TD3's and SAC's (their siblings' main blocks are pinned to them), PPO's and ODT's; each run
 # long enough to be stopped between its first scheduled checkpoint and its end
 SIGTERM_RUNS = {
-    "td3_gpt.py": [*TINY, "--total-timesteps", "3000", "--learning-starts", "100", "--log-freq", "10"],
+    "td3_gpt.py": [
+        *("--total-timesteps", "3000", "--learning-starts", "100", "--batch-size", "16", "--buffer-size", "4000"),
+        *("--d-model", "16", "--n-head", "2", "--d-ff", "16", "--head-hidden", "16", "--context-len", "3"),
+        *("--log-freq", "10", "--save-buffer"),
+    ],
     "sac_gpt.py": [
         *("--total-timesteps", "3000", "--learning-starts", "100", "--batch-size", "16", "--buffer-size", "4000"),
         *("--d-model", "16", "--n-head", "2", "--d-ff", "32", "--head-hidden", "32", "--context-len", "4"),
@@ -280,8 +284,9 @@ def test_sigterm_ends_the_run_after_its_step_with_a_checkpoint_of_that_step(scri
     def logged_steps(events):
         return [e.step for e in EventFileLoader(str(events)).Load() if e.HasField("summary")]
 
-    name = os.path.basename(script)
-    command = [sys.executable, os.path.join(ROOT, script), *PENDULUM, *SIGTERM_RUNS[script], "--checkpoint-freq", "600"]
+    name, flags = os.path.basename(script), SIGTERM_RUNS[script]
+    total = int(flags[flags.index("--total-timesteps") + 1])
+    command = [sys.executable, os.path.join(ROOT, script), *PENDULUM, *flags, "--checkpoint-freq", "600"]
     proc = subprocess.Popen(command, cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.time() + 240
@@ -299,7 +304,7 @@ def test_sigterm_ends_the_run_after_its_step_with_a_checkpoint_of_that_step(scri
     step = int(last.split(" at step ")[1].split(":")[0])
     assert last.endswith(f": continue with --resume runs/{run_dir.name}/checkpoint.pt")
     saved = torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=True)
-    assert saved["global_step"] == step and 600 <= step < int(command[command.index("--total-timesteps") + 1])
+    assert saved["global_step"] == step and 600 <= step < total
     (stopped,) = run_dir.glob("events.out.tfevents.*")
     assert max(logged_steps(stopped)) <= step  # the log ends at the checkpointed step
 
@@ -315,7 +320,7 @@ def test_sigterm_ends_the_run_after_its_step_with_a_checkpoint_of_that_step(scri
     assert re.search(rf"^resumed \S+ at step {step}\b", resumed.stdout, re.M), resumed.stdout[-3000:]
     (model,) = run_dir.glob("*.cleanrl_model")
     final = torch.load(model, map_location="cpu", weights_only=True)
-    assert final["global_step"] == int(command[command.index("--total-timesteps") + 1])
+    assert final["global_step"] == total
     (continued,) = set(run_dir.glob("events.out.tfevents.*")) - {stopped}
     assert min(logged_steps(continued)) > step  # the continued run redid no step
 
