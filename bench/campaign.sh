@@ -41,8 +41,9 @@ lane() {  # lane NAME STUDY[:SEED,SEED...]...: the studies' sweeps (or those see
 # runs of 50k, 7 h) and 2 (6 runs of 100k, about 1.3 h each with denormals flushed) in lane 1; study 1's 6 td3_gpt
 # runs (about 1.3 h each) and 6 td3_mlp runs (about 15 min) in lane 2. Study 1's 3 td3_lstm runs take about 5 h each
 # (its update: about 0.25 s per env step, an LSTM's backward over the 10-step window being most of it), so each lane
-# gets some of them, and of study 4b's 6 runs of 50k, by seed: the two lanes never share a run
-lane 1 cpu_rq1_pendulum_p cpu_rq3_slicing cpu_rq2_sharing cpu_compare_mujoco:3 cpu_rq1_hopper_p:3 &
-lane 2 cpu_compare_mujoco:1,2 cpu_rq1_hopper_p:1,2 &
+# gets some of them, and of study 4b's 6 runs of 50k, by seed: the two lanes never share a run. Study 4b's runs come
+# before td3_lstm's in both lanes: a machine that lasts a few hours then finishes them rather than part of a 5 h run
+lane 1 cpu_rq1_pendulum_p cpu_rq3_slicing cpu_rq2_sharing cpu_rq1_hopper_p:3 cpu_compare_mujoco:3 &
+lane 2 cpu_rq1_hopper_p:1,2 cpu_compare_mujoco:1,2 &
 wait
 echo "=== campaign done $(date -Is)"
