@@ -845,14 +845,17 @@ class SequenceReplayBuffer:
         )
 
     def state_dict(self):
+        # only the slots written so far (steps 0..t, the pending one included): a checkpoint holds the run's steps,
+        # not the zeros of a capacity that is sized for 1M-step runs
+        n = min(self.t + 1, self.capacity)
         keys = sorted(self.final_obs)
         return {
-            "obs": torch.from_numpy(self.obs),
-            "actions": torch.from_numpy(self.actions),
-            "rewards": torch.from_numpy(self.rewards),
-            "terminations": torch.from_numpy(self.terminations),
-            "truncations": torch.from_numpy(self.truncations),
-            "episode_step": torch.from_numpy(self.episode_step),
+            "obs": torch.from_numpy(self.obs[:n]),
+            "actions": torch.from_numpy(self.actions[:n]),
+            "rewards": torch.from_numpy(self.rewards[:n]),
+            "terminations": torch.from_numpy(self.terminations[:n]),
+            "truncations": torch.from_numpy(self.truncations[:n]),
+            "episode_step": torch.from_numpy(self.episode_step[:n]),
             "final_keys": torch.tensor(keys, dtype=torch.int64).reshape(-1, 2),
             "final_obs": torch.from_numpy(np.stack([self.final_obs[k] for k in keys]) if keys else self.obs[:0, 0]),
             "t": self.t,
@@ -862,7 +865,7 @@ class SequenceReplayBuffer:
 
     def load_state_dict(self, state):
         for name in ("obs", "actions", "rewards", "terminations", "truncations", "episode_step", "pending_episode_step"):
-            getattr(self, name)[...] = state[name].numpy()
+            getattr(self, name)[: len(state[name])] = state[name].numpy()  # the rest stay unwritten (zeros)
         keys = [tuple(k) for k in state["final_keys"].tolist()]
         self.final_obs = {k: v for k, v in zip(keys, state["final_obs"].numpy())}
         self.t = state["t"]

@@ -443,7 +443,8 @@ class TrajectoryReplay:
 
 
 def buffer_trajectories(buffer):
-    """The trajectories in a project agent's SequenceReplayBuffer.state_dict() (a ring of L steps per env).
+    """The trajectories in a project agent's SequenceReplayBuffer.state_dict() (a ring of L steps per env; until the
+    ring is full, a state_dict holds only its first t + 1 slots, and L = t + 1 reads them the same way).
 
     Per env, the stored steps are oldest..t-1 (the head slot t % L holds the pending observation, which overwrote
     step t - L); the stream is cut after every terminated or truncated step. The first episode may have lost its

@@ -788,15 +788,18 @@ class SequenceReplayBuffer:
         )
 
     def state_dict(self):
+        # only the slots written so far (steps 0..t, the pending one included): a checkpoint holds the run's steps,
+        # not the zeros of a capacity that is sized for 1M-step runs
+        n = min(self.t + 1, self.capacity)
         keys = sorted(self.final_obs)
         return {
-            "frames": torch.from_numpy(self.frames),
-            "state": torch.from_numpy(self.state),
-            "actions": torch.from_numpy(self.actions),
-            "rewards": torch.from_numpy(self.rewards),
-            "terminations": torch.from_numpy(self.terminations),
-            "truncations": torch.from_numpy(self.truncations),
-            "episode_step": torch.from_numpy(self.episode_step),
+            "frames": torch.from_numpy(self.frames[:n]),
+            "state": torch.from_numpy(self.state[:n]),
+            "actions": torch.from_numpy(self.actions[:n]),
+            "rewards": torch.from_numpy(self.rewards[:n]),
+            "terminations": torch.from_numpy(self.terminations[:n]),
+            "truncations": torch.from_numpy(self.truncations[:n]),
+            "episode_step": torch.from_numpy(self.episode_step[:n]),
             "final_keys": torch.tensor(keys, dtype=torch.int64).reshape(-1, 2),
             "final_frames": torch.from_numpy(np.stack([self.final_obs[k][0] for k in keys]) if keys else self.frames[:0, 0]),
             "final_state": torch.from_numpy(np.stack([self.final_obs[k][1] for k in keys]) if keys else self.state[:0, 0]),
@@ -816,7 +819,7 @@ class SequenceReplayBuffer:
             "episode_step",
             "pending_episode_step",
         ):
-            getattr(self, name)[...] = state[name].numpy()
+            getattr(self, name)[: len(state[name])] = state[name].numpy()  # the rest stay unwritten (zeros)
         keys = [tuple(k) for k in state["final_keys"].tolist()]
         self.final_obs = {k: v for k, v in zip(keys, zip(state["final_frames"].numpy(), state["final_state"].numpy()))}
         self.t = state["t"]

@@ -247,6 +247,35 @@ def test_buffer_stores_each_observation_once():
 # ---------------------------------------------------------------------------- networks
 
 
+@pytest.mark.parametrize("steps", [30, 130])  # the ring not yet full; wrapped around (capacity 50 per env)
+def test_buffer_state_dict_holds_the_written_slots_and_restores_the_same_buffer(steps):
+    def buffer():
+        return td3_gpt.SequenceReplayBuffer(
+            2 * 50, 2, 3, 2, context_len=4, slicing="cross_episode", masking="zeros", device="cpu"
+        )
+
+    rb = buffer()
+    random_stream(rb, steps, seed=5)
+    state = rb.state_dict()
+    written = min(steps + 1, 50)  # steps 0..t-1 and the pending step t, until the ring wraps
+    for name in ("obs", "actions", "rewards", "terminations", "truncations", "episode_step"):
+        assert state[name].shape[0] == written, name
+    restored = buffer()
+    restored.load_state_dict(state)
+    for name in ("obs", "actions", "rewards", "terminations", "truncations", "episode_step", "pending_episode_step"):
+        assert np.array_equal(getattr(restored, name), getattr(rb, name)), name
+    assert restored.t == rb.t and restored.final_obs.keys() == rb.final_obs.keys()
+    assert all(np.array_equal(restored.final_obs[k], v) for k, v in rb.final_obs.items())
+    a, b = rb.sample(32), restored.sample(32)  # the same draws from the restored generator, the same windows
+    flat = lambda batch: [x for f in batch for x in (f if isinstance(f, tuple) else [f]) if x is not None]  # noqa: E731
+    assert len(flat(a)) > 6 and all(torch.equal(x, y) for x, y in zip(flat(a), flat(b)))
+    # a checkpoint that holds the whole capacity (written before this layout) restores the same buffer too
+    full = {k: torch.from_numpy(getattr(rb, k)) if k in ("obs", "actions", "rewards") else v for k, v in state.items()}
+    old = buffer()
+    old.load_state_dict(full)
+    assert np.array_equal(old.obs, rb.obs) and np.array_equal(old.episode_step, rb.episode_step)
+
+
 def small_args(**kw):
     base = td3_gpt.Args(context_len=5, n_layer=2, n_head=2, d_model=16, d_ff=32, head_hidden=32, batch_size=8)
     return replace(base, **kw)
