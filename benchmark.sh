@@ -55,7 +55,9 @@ again; the agents write one at the step where SIGTERM (a time limit's, a preempt
 them. A failed run does not stop the others; failures are listed at the end and the exit status
 is then 1. With --slurm every array task may be requeued: a preempted task continues when it
 runs again, and with --time a task requeues itself 5 minutes before its time limit.
-Each run gets OMP_NUM_THREADS=1 unless it is set (with --slurm: --cpus).
+Each run gets OMP_NUM_THREADS=1 unless it is set (with --slurm: --cpus). A run is never started twice at once:
+while one process runs a record (it holds the record's `lock`, with flock), another sweep over it says BUSY and
+leaves it alone.
 Figures and tables: python -m results report DIR
 EOF
 }
@@ -74,6 +76,15 @@ run_folder() {  # the newest run folder the record's run made since it started: 
 
 run_one() {
     local rec="$1" rc start dir="" cmd seconds=0
+    # one process per record at a time: a second sweep over the same records (another terminal, a requeued task whose
+    # first attempt still runs) leaves a running run alone instead of writing its folder and log twice
+    if command -v flock > /dev/null; then
+        exec 9> "$rec/lock"
+        if ! flock -n 9; then
+            echo "BUSY    $(basename "$rec") (another process runs it: $rec/lock is held; left alone)"
+            return 0
+        fi
+    fi
     cd "$(cat "$rec/cwd")"
     cmd="$(cat "$rec/cmd")"
     # a run that started before and did not finish (killed, preempted, out of time, failed) continues from the newest
@@ -96,7 +107,7 @@ run_one() {
     start=$(date +%s)
     export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
     rc=0
-    bash -c "$cmd" >> "$rec/log" 2>&1 < /dev/null || rc=$?
+    bash -c "$cmd" >> "$rec/log" 2>&1 < /dev/null 9>&- || rc=$?  # 9>&-: no process the run starts keeps the lock
     echo $(( seconds + $(date +%s) - start )) > "$rec/seconds"
     [[ -n "$dir" ]] || dir=$(run_folder "$rec")
     if [[ -n "$dir" ]]; then echo "$dir" > "$rec/run_dir"; fi

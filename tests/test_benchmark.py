@@ -305,6 +305,47 @@ def test_status_reports_runs_that_have_not_ended(fake):
     assert "NOT ENDED" in status.stdout
 
 
+# A stand-in agent that counts its starts, then runs until the file `release` exists (60 s at most).
+SLOW_AGENT = """
+import argparse, os, time
+p = argparse.ArgumentParser()
+p.add_argument("--env-id", default="Fake-v0")
+p.add_argument("--seed", type=int, default=1)
+p.add_argument("--exp-name", default="slow_agent")
+a = p.parse_args()
+with open("starts", "a") as f:
+    f.write("start\\n")
+os.makedirs(f"runs/{a.env_id}__{a.exp_name}__{a.seed}__{int(time.time())}", exist_ok=True)
+deadline = time.time() + 60
+while not os.path.exists("release") and time.time() < deadline:
+    time.sleep(0.05)
+"""
+
+
+def test_a_second_sweep_leaves_a_running_run_alone(tmp_path):
+    (tmp_path / "slow_agent.py").write_text(SLOW_AGENT)
+    sweep = ["--sweep-dir", str(tmp_path / "sweep"), "--seeds", "1", "--", sys.executable, "slow_agent.py"]
+    first = subprocess.Popen(["bash", BENCHMARK, *sweep], cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 60
+        while not (tmp_path / "starts").exists() and time.time() < deadline:
+            time.sleep(0.05)
+        assert (tmp_path / "starts").exists(), "the first sweep never started its run"
+        second = bench(tmp_path, *sweep)  # the same record, while the first sweep's run is running
+        assert "BUSY" in second.stdout and "left alone" in second.stdout
+        assert "1 runs: 0 finished, 1 failed or not ended" in second.stdout and second.returncode == 1
+        assert read(tmp_path / "starts").splitlines() == ["start"]  # not started a second time
+        (rec,) = records(tmp_path / "sweep")
+        assert not os.path.exists(os.path.join(rec, "exit_code"))  # the second sweep wrote nothing into the record
+    finally:
+        (tmp_path / "release").write_text("")
+        out, _ = first.communicate(timeout=120)
+    assert first.returncode == 0 and "1 runs: 1 finished" in out
+    assert read(os.path.join(rec, "exit_code")) == "0"
+    third = bench(tmp_path, *sweep)  # the lock went with the first sweep: a later sweep sees the finished run
+    assert third.returncode == 0 and "1 of 1 runs finished earlier" in third.stderr
+
+
 def test_real_two_run_sweep_of_td3_gpt(tmp_path):
     out = bench(
         tmp_path,
