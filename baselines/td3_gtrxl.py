@@ -287,10 +287,10 @@ class Window(NamedTuple):
 
 
 # ALGO LOGIC: initialize agent here:
-def relative_positions(length, d_model, device):
+def relative_positions(length, d_model, device, dtype):
     """Transformer-XL's sinusoidal embeddings R_k of the distances k = 0 .. length - 1, as (length, d_model)."""
-    inv_freq = 1.0 / (10000 ** (torch.arange(0, d_model, 2, device=device, dtype=torch.float32) / d_model))
-    angles = torch.arange(length, device=device, dtype=torch.float32)[:, None] * inv_freq
+    inv_freq = 1.0 / (10000 ** (torch.arange(0, d_model, 2, device=device, dtype=dtype) / d_model))
+    angles = torch.arange(length, device=device, dtype=dtype)[:, None] * inv_freq
     return torch.cat([angles.sin(), angles.cos()], dim=-1)[:, :d_model]
 
 
@@ -318,7 +318,7 @@ class RelativeAttention(nn.Module):
         k, v = self.key_value(context).split(C, dim=2)
         k = k.view(B, Tk, H, C // H).transpose(1, 2)
         v = v.view(B, Tk, H, C // H).transpose(1, 2)
-        r = self.pos_key(relative_positions(Tk, C, x.device)).view(Tk, H, C // H).transpose(0, 1)
+        r = self.pos_key(relative_positions(Tk, C, x.device, x.dtype)).view(Tk, H, C // H).transpose(0, 1)
         distance = (Tk - Tq + torch.arange(Tq, device=x.device))[:, None] - torch.arange(Tk, device=x.device)
         position_scores = torch.einsum("bhqd,hkd->bhqk", q + self.v[:, None], r)  # by distance k
         position_scores = position_scores.gather(-1, distance.clamp(min=0).expand(B, H, Tq, Tk)) / (C // H) ** 0.5

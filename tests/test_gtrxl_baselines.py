@@ -372,29 +372,37 @@ def test_the_buffer_windows_are_the_gpt_windows_of_context_plus_memory():
             assert w1.obs.shape[1] == FRAME
 
 
+def as_float64(window):
+    return td3_gtrxl.Window(*(x.double() for x in window))
+
+
 @pytest.mark.parametrize("slicing", ["cross_episode", "within_episode", "every_token"])
 @pytest.mark.parametrize("masking", ["none", "zeros", "first_obs"])
 def test_acting_state_equals_training_state(slicing, masking):
-    """The h the policy acts on at step t (current segment AND memory) is the h training computes for step t."""
+    """The h the policy acts on at step t (current segment AND memory) is the h training computes for step t.
+
+    In float64, so that the two computations must agree to rounding (1e-10) on any machine: in float32 the order of
+    a batch-of-2 and a batch-of-1 matrix product's sums differs by BLAS kernel, and through two blocks of gates that
+    reached 1e-4 on one CPU."""
     torch.manual_seed(0)
     args = small_args(slicing=slicing, masking=masking, conditioning="embed_concat")
-    gtrxl = td3_gtrxl.GTrXL(3, 2, args).eval()
+    gtrxl = td3_gtrxl.GTrXL(3, 2, args).double().eval()
     rb = td3_buffer(args)
     seen = stream(rb, 40)
     checked = 0
     for t, window, read_step in seen:
         with torch.no_grad():
-            acted = gtrxl(window, read_step)[:, 0]
+            acted = gtrxl(as_float64(window), read_step)[:, 0]
         for env in range(2):
             p = int(read_step[env])
             if slicing == "every_token":  # the window starting at the acting window's first step, read at p
                 batch = rb.gather(np.array([t - p]), np.array([env]))
-                trained = gtrxl(batch.window)[:, p]
+                trained = gtrxl(as_float64(batch.window))[:, p]
             else:
                 batch = rb.gather(np.array([t]), np.array([env]))
                 assert int(batch.read_step[0]) == p
-                trained = gtrxl(batch.window, batch.read_step)[:, 0]
-            assert torch.allclose(acted[env], trained[0], atol=1e-5), (t, env)
+                trained = gtrxl(as_float64(batch.window), batch.read_step)[:, 0]
+            assert torch.allclose(acted[env], trained[0], rtol=0, atol=1e-10), (t, env)
             checked += p >= C  # a step whose memory holds at least one step
     assert checked > 10
 

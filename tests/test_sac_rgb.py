@@ -916,7 +916,8 @@ def test_end_to_end_run_on_pushcube(maniskill, e2e, name):
     assert set(model["target"]) == set(model["agent"]) and any(".cnn." in k for k in model["target"])
     if "--save-buffer" in E2E[name]:
         buffer = model["buffer"]
-        assert buffer["frames"].dtype == torch.uint8 and tuple(buffer["frames"].shape) == (1000, 1, 32, 32, 3)
+        # the written slots only, of a capacity of 1000: the 150 steps and the pending observation
+        assert buffer["frames"].dtype == torch.uint8 and tuple(buffer["frames"].shape) == (151, 1, 32, 32, 3)
         assert buffer["t"] == 150 and tuple(buffer["final_frames"].shape) == (3, 32, 32, 3)
     else:
         assert model["buffer"] is None
