@@ -57,7 +57,7 @@ is then 1. With --slurm every array task may be requeued: a preempted task conti
 runs again, and with --time a task requeues itself 5 minutes before its time limit.
 Each run gets OMP_NUM_THREADS=1 unless it is set (with --slurm: --cpus). A run is never started twice at once:
 while one process runs a record (it holds the record's `lock`, with flock), another sweep over it says BUSY and
-leaves it alone.
+leaves it alone, and a run that another sweep finished meanwhile is SKIPPED.
 Figures and tables: python -m results report DIR
 EOF
 }
@@ -84,6 +84,12 @@ run_one() {
             echo "BUSY    $(basename "$rec") (another process runs it: $rec/lock is held; left alone)"
             return 0
         fi
+    fi
+    # a run that another process finished after this sweep listed it (a second sweep over the same records) is done:
+    # left alone, unless this sweep runs it again on purpose (--force)
+    if [[ "${BENCHMARK_FORCE:-0}" != 1 && "$(cat "$rec/exit_code" 2>/dev/null)" == 0 ]]; then
+        echo "SKIPPED $(basename "$rec") (finished meanwhile by another process; left alone)"
+        return 0
     fi
     cd "$(cat "$rec/cwd")"
     cmd="$(cat "$rec/cmd")"
@@ -267,6 +273,7 @@ sbatch_script() {  # $1: tasks file, $2: number of tasks
     [[ -n "$setup" ]] && echo "$setup"
     echo "set -u"
     echo 'export OMP_NUM_THREADS="${OMP_NUM_THREADS:-${SLURM_CPUS_PER_TASK:-1}}"'
+    echo "export BENCHMARK_FORCE=$force"
     echo "mapfile -t records < $(printf '%q' "$1")"
     echo 'trap '"'"'scontrol requeue "${SLURM_ARRAY_JOB_ID}_${SLURM_ARRAY_TASK_ID}"'"'"' USR1'
     echo "$(printf '%q' "$SELF") --run-one \"\${records[\$SLURM_ARRAY_TASK_ID]}\" &"
@@ -370,7 +377,7 @@ if [[ "$slurm" == 1 ]]; then
 else
     if [[ ${#todo[@]} -gt 0 ]]; then
         note "running ${#todo[@]} runs, $workers at a time (records: $sweep_dir)"
-        printf '%s\0' "${todo[@]}" | xargs -0 -n 1 -P "$workers" "$SELF" --run-one || true
+        printf '%s\0' "${todo[@]}" | BENCHMARK_FORCE="$force" xargs -0 -n 1 -P "$workers" "$SELF" --run-one || true
     fi
 fi
 report "${records[@]}" && exit 0 || exit 1

@@ -314,10 +314,10 @@ p.add_argument("--seed", type=int, default=1)
 p.add_argument("--exp-name", default="slow_agent")
 a = p.parse_args()
 with open("starts", "a") as f:
-    f.write("start\\n")
+    f.write(f"start {a.seed}\\n")
 os.makedirs(f"runs/{a.env_id}__{a.exp_name}__{a.seed}__{int(time.time())}", exist_ok=True)
-deadline = time.time() + 60
-while not os.path.exists("release") and time.time() < deadline:
+deadline = time.time() + 60  # runs until the file release (every seed) or release_SEED is there
+while not (os.path.exists("release") or os.path.exists(f"release_{a.seed}")) and time.time() < deadline:
     time.sleep(0.05)
 """
 
@@ -334,7 +334,7 @@ def test_a_second_sweep_leaves_a_running_run_alone(tmp_path):
         second = bench(tmp_path, *sweep)  # the same record, while the first sweep's run is running
         assert "BUSY" in second.stdout and "left alone" in second.stdout
         assert "1 runs: 0 finished, 1 failed or not ended" in second.stdout and second.returncode == 1
-        assert read(tmp_path / "starts").splitlines() == ["start"]  # not started a second time
+        assert read(tmp_path / "starts").splitlines() == ["start 1"]  # not started a second time
         (rec,) = records(tmp_path / "sweep")
         assert not os.path.exists(os.path.join(rec, "exit_code"))  # the second sweep wrote nothing into the record
     finally:
@@ -344,6 +344,31 @@ def test_a_second_sweep_leaves_a_running_run_alone(tmp_path):
     assert read(os.path.join(rec, "exit_code")) == "0"
     third = bench(tmp_path, *sweep)  # the lock went with the first sweep: a later sweep sees the finished run
     assert third.returncode == 0 and "1 of 1 runs finished earlier" in third.stderr
+
+
+def test_a_sweep_leaves_alone_a_run_that_another_sweep_finished_meanwhile(tmp_path):
+    (tmp_path / "slow_agent.py").write_text(SLOW_AGENT)
+    sweep = ["--sweep-dir", str(tmp_path / "sweep"), "--", sys.executable, "slow_agent.py"]
+    first = subprocess.Popen(  # seeds 1 then 2, one at a time: seed 2 waits in its queue while seed 1 runs
+        ["bash", BENCHMARK, "--seeds", "1", "2", *sweep], cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        deadline = time.time() + 60
+        while not (tmp_path / "starts").exists() and time.time() < deadline:
+            time.sleep(0.05)
+        assert read(tmp_path / "starts").splitlines() == ["start 1"], "the first sweep never started seed 1"
+        (tmp_path / "release_2").write_text("")
+        second = bench(tmp_path, "--seeds", "2", *sweep)  # seed 2, run to the end while the first sweep runs seed 1
+        assert second.returncode == 0 and "1 runs: 1 finished" in second.stdout, second.stdout + second.stderr
+    finally:
+        (tmp_path / "release_1").write_text("")
+        out, _ = first.communicate(timeout=120)
+    assert first.returncode == 0 and "2 runs: 2 finished" in out, out
+    assert "SKIPPED" in out and "finished meanwhile by another process" in out
+    assert read(tmp_path / "starts").splitlines() == ["start 1", "start 2"]  # seed 2 ran once, not twice
+    forced = bench(tmp_path, "--seeds", "2", "--force", *sweep)  # --force still runs a finished run again
+    assert forced.returncode == 0 and "SKIPPED" not in forced.stdout
+    assert read(tmp_path / "starts").splitlines() == ["start 1", "start 2", "start 2"]
 
 
 def test_real_two_run_sweep_of_td3_gpt(tmp_path):
