@@ -3,9 +3,13 @@ writes it (two Q modules, a per-parameter Polyak loop, Adam's default implementa
 (obs, next_obs, action, reward, done) rows), written here from that description. Not an agent of this project:
 bench/flop_bound.py --cleanrl times it beside td3_mlp.py with the same charts/update_time measure (seconds of update
 per env step, averaged over --log-freq updates), so the two are compared like with like. It logs its training
-episodes' returns (charts/episodic_return), so that it is also an independent check of td3_mlp.py's learning.
+episodes' returns (charts/episodic_return) and, with --eval-freq, evaluates its deterministic policy as td3_mlp.py does
+(eval/episodic_return: --eval-episodes episodes of an env seeded seed + 100000, every --eval-freq steps and at the
+end), so that it is also an independent check of td3_mlp.py's learning.
 
     python bench/cleanrl_td3.py --env-id HalfCheetah-v4 --total-timesteps 2000 --learning-starts 1000
+    python bench/cleanrl_td3.py --env-id HalfCheetah-v4 --total-timesteps 100000 --learning-starts 10000 \
+        --eval-freq 5000 --eval-episodes 10 --no-cuda   # REPRODUCTION.md study 1's check against published TD3
 """
 
 import random
@@ -52,9 +56,9 @@ class Args:
     log_freq: int = 100
     """log charts/update_time every this many updates"""
     eval_freq: int = 0
-    """accepted for flop_bound.py's common flags; this yardstick does not evaluate"""
+    """evaluate the deterministic policy every this many env steps and at the end (0: never, as flop_bound.py runs it)"""
     eval_episodes: int = 1
-    """accepted for flop_bound.py's common flags; this yardstick does not evaluate"""
+    """the number of evaluation episodes"""
     cuda: bool = True
     """use CUDA when it is there"""
 
@@ -79,13 +83,30 @@ class Actor(nn.Module):
         return torch.tanh(self.fc_mu(F.relu(self.fc2(F.relu(self.fc1(x)))))) * self.scale + self.bias
 
 
+def evaluate(actor, env, episodes, seed, device):
+    """The deterministic policy's returns and lengths on `episodes` episodes of `env`, its first reset seeded."""
+    returns, lengths = [], []
+    obs, _ = env.reset(seed=seed)
+    while len(returns) < episodes:
+        episode_return, episode_length, done = 0.0, 0, False
+        while not done:
+            with torch.no_grad():
+                action = actor(torch.as_tensor(obs, dtype=torch.float32, device=device)[None])[0].cpu().numpy()
+            obs, reward, terminated, truncated, _ = env.step(action)
+            episode_return, episode_length, done = episode_return + float(reward), episode_length + 1, terminated or truncated
+        returns.append(episode_return)
+        lengths.append(episode_length)
+        obs, _ = env.reset()
+    return np.array(returns), np.array(lengths)
+
+
 if __name__ == "__main__":
     args = tyro.cli(Args)
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
-    env = gym.make(args.env_id)
+    env, eval_env = gym.make(args.env_id), gym.make(args.env_id)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     low, high = env.action_space.low, env.action_space.high
     actor, qf1, qf2 = (
@@ -165,5 +186,11 @@ if __name__ == "__main__":
                 writer.add_scalar("charts/update_time", update_seconds / args.log_freq, global_step)
                 writer.add_scalar("losses/qf1_loss", qf1_loss.item(), global_step)
                 update_seconds = 0.0
+        if args.eval_freq > 0 and (global_step % args.eval_freq == 0 or global_step == args.total_timesteps):
+            returns, lengths = evaluate(actor, eval_env, args.eval_episodes, args.seed + 100_000, device)
+            writer.add_scalar("eval/episodic_return", returns.mean(), global_step)
+            writer.add_scalar("eval/episodic_length", lengths.mean(), global_step)
+            print(f"eval at step {global_step}: eval/episodic_return {returns.mean():.2f} +- {returns.std():.2f}", flush=True)
     writer.close()
     env.close()
+    eval_env.close()

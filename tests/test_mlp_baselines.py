@@ -819,3 +819,20 @@ def test_check_args_names_the_flag(module, changes, names):
     with pytest.raises(ValueError) as error:
         module.check_args(replace(module.Args(env_id="Pendulum-v1"), **changes))
     assert all(name in str(error.value) for name in names) and "\n" not in str(error.value)
+
+
+def test_cleanrl_td3_evaluates_as_td3_mlp_does():
+    # bench/cleanrl_td3.py, study 1's independent TD3: its deterministic evaluation runs whole episodes of an env whose
+    # first reset is seeded, so that two evaluations of one policy agree and a 200-step Pendulum episode counts 200
+    spec = importlib.util.spec_from_file_location("cleanrl_td3", os.path.join(ROOT, "bench", "cleanrl_td3.py"))
+    cleanrl_td3 = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cleanrl_td3)
+    env = gym.make("Pendulum-v1")
+    torch.manual_seed(0)
+    actor = cleanrl_td3.Actor(3, 1, env.action_space.low, env.action_space.high)
+    first = cleanrl_td3.evaluate(actor, env, 2, 100_001, torch.device("cpu"))
+    again = cleanrl_td3.evaluate(actor, env, 2, 100_001, torch.device("cpu"))
+    other = cleanrl_td3.evaluate(actor, env, 2, 7, torch.device("cpu"))
+    assert list(first[1]) == [200, 200] and np.array_equal(first[0], again[0])
+    assert first[0][0] != first[0][1] and not np.array_equal(first[0], other[0])  # each episode its own start
+    env.close()
