@@ -160,6 +160,36 @@ def test_aggregate_mean_and_standard_error():
     assert logs.smooth(np.array([1.0, 3.0, 5.0, 7.0]), 2).tolist() == [1.0, 2.0, 4.0, 6.0]
 
 
+def test_best_counts_only_the_evaluations_after_learning_starts():
+    # evaluations at 5k and 10k score the untrained policy of a run with --learning-starts 10000: its best is -10.0
+    # (at 15k), not -3.0; a run whose hyperparameters do not name it counts every evaluation
+    from results import table
+
+    steps = np.array([5000, 10000, 15000, 20000])
+    runs = [
+        logs.Run(
+            "a",
+            "Toy-v1",
+            "x",
+            1,
+            {"learning_starts": "10000"},
+            {table.RETURN_TAG: (steps, np.array([-3.0, -4.0, -10.0, -20.0]))},
+        ),
+        logs.Run(
+            "b",
+            "Toy-v1",
+            "x",
+            2,
+            {"learning_starts": "10000"},
+            {table.RETURN_TAG: (steps, np.array([-5.0, -2.0, -6.0, -8.0]))},
+        ),
+        logs.Run("c", "Toy-v1", "y", 1, {}, {table.RETURN_TAG: (steps, np.array([-3.0, -4.0, -10.0, -20.0]))}),
+    ]
+    rows = {r["group"]: r[table.RETURN_TAG] for r in table.summarize({("Toy-v1", "x"): runs[:2], ("Toy-v1", "y"): runs[2:]})}
+    assert rows["x"]["best"] == -8.0 and rows["x"]["final"] == -14.0  # bests -10 and -6; finals -20 and -8
+    assert rows["y"]["best"] == -3.0
+
+
 def test_report_on_known_logs(known):
     out = known / "report"
     printed = toolkit("report", "runs", "--out", str(out), cwd=known).stdout
@@ -287,7 +317,8 @@ def test_report_on_a_real_sweep(sweep):
         evals = [event_values(run, "eval/episodic_return") for run in row["runs"]]
         assert all([step for step, _ in e] == [100, 200] for e in evals)
         final, final_se = expected([e[-1][1] for e in evals])
-        best, best_se = expected([max(v for _, v in e) for e in evals])
+        # best counts the evaluations after --learning-starts 100 only: the one at step 100 scores the untrained policy
+        best, best_se = expected([max(v for step, v in e if step > 100) for e in evals])
         got = row["eval/episodic_return"]
         assert got["final"] == pytest.approx(final, rel=1e-6) and got["final_se"] == pytest.approx(final_se, rel=1e-6)
         assert got["best"] == pytest.approx(best, rel=1e-6) and got["best_se"] == pytest.approx(best_se, rel=1e-6)
