@@ -49,10 +49,11 @@ import sys
 import time
 
 import numpy as np
+import verdict
 from benchlib import BENCH, REPO, mean_se, provenance
 
 sys.path.insert(0, REPO)
-from results import figures, logs  # noqa: E402
+from results import figures, logs, table  # noqa: E402
 from results.__main__ import main as results_main  # noqa: E402
 
 RETURN_TAG = "eval/episodic_return"
@@ -62,14 +63,26 @@ SEPARATE = ("HalfCheetah-v4", "td3_gpt")  # study mujoco's runs that are study r
 MODEL = "td3_gpt.cleanrl_model"
 THREADS = 1  # every campaign run's OMP_NUM_THREADS (bench/campaign.sh)
 
+
+def claim(text, env, a, b, kind, *measures):
+    """One of the paper's claims as bench/verdict.py tests it: arm a against arm b (group names) on env, "greater" (the
+    paper says a is higher) or "parity", on each measure (see measure_values)."""
+    return [dict(claim=text, env=env, a=a, b=b, kind=kind, measure=m) for m in measures]
+
+
+HC, HOP, HOP_P, PEN_P = "HalfCheetah-v4", "Hopper-v4", "Hopper-P-v4", "Pendulum-P-v1"
+EMBED, OBS = "conditioning=embed_concat", "conditioning=obs_only"
 # name -> its sweep folders (each with the (env, exp_name) of the records it takes, None: all), the runs its sweep
-# file(s) plan (sweeps/cpu_*.sh) and what it is
+# file(s) plan (sweeps/cpu_*.sh), what it is and the claims its verdicts test
 STUDIES = {
     "mujoco": dict(
         sweeps=[("cpu_compare_mujoco", None)],
         planned=15,
         what="Study 1, the MuJoCo comparison (the paper's TD3 MuJoCo figure on two envs): td3_gpt, td3_mlp and "
         "td3_lstm on HalfCheetah-v4, td3_gpt and td3_mlp on Hopper-v4, seeds 1 2 3, 100k steps (sweeps/cpu_compare_mujoco.sh)",
+        claims=claim("TD3-GPT on par with TD3-MLP", HC, "td3_gpt", "td3_mlp", "parity", "final", "best")
+        + claim("TD3-GPT on par with TD3-MLP", HOP, "td3_gpt", "td3_mlp", "parity", "final", "best")
+        + claim("TD3-GPT on par with TD3-LSTM", HC, "td3_gpt", "td3_lstm", "parity", "final", "best"),
     ),
     "rq2_sharing": dict(
         sweeps=[("cpu_rq2_sharing", None), ("cpu_compare_mujoco", SEPARATE)],
@@ -77,6 +90,19 @@ STUDIES = {
         what="Study 2, RQ2 actor-critic sharing (the paper's fig:exp_3, fig:grad_norm on one env): td3_gpt on HalfCheetah-v4 "
         "with --sharing shared and frozen (sweeps/cpu_rq2_sharing.sh); the separate runs are study mujoco's td3_gpt "
         "HalfCheetah-v4 runs; seeds 1 2 3, 100k steps",
+        claims=claim(
+            "a shared backbone collapses: separate above shared", HC, "separate", "shared", "greater", "final", "best"
+        )
+        + claim(
+            "a shared backbone's gradient norms grow to extreme values: shared's above separate's",
+            HC,
+            "shared",
+            "separate",
+            "greater",
+            "median:grad_norm/actor_backbone",
+            "median:grad_norm/critic_backbone",
+        )
+        + claim("frozen on par with separate", HC, "frozen", "separate", "parity", "final", "best"),
     ),
     "rq3_slicing": dict(
         sweeps=[("cpu_rq3_slicing", None)],
@@ -84,6 +110,28 @@ STUDIES = {
         what="Study 3, RQ3 slicing (the paper's fig:data_proc, fig:all3_horizontal on one env): td3_gpt on Hopper-v4 at "
         "context 10, within_episode, cross_episode with first_obs and zeros masking (seeds 1 2 3), every_token (seed 1), "
         "50k steps (sweeps/cpu_rq3_slicing.sh)",
+        claims=[
+            c
+            for arm in ("cross_episode+first_obs", "cross_episode+zeros", "every_token")
+            for c in claim(
+                f"{arm} earns more than within_episode in the first context-1 steps",
+                HOP,
+                arm,
+                "within_episode",
+                "greater",
+                "early_first:last",
+                "early_first:all",
+            )
+            + claim(f"{arm} returns above within_episode's", HOP, arm, "within_episode", "greater", "final", "best")
+        ]
+        + claim(
+            "every_token costs more update time than within_episode",
+            HOP,
+            "every_token",
+            "within_episode",
+            "greater",
+            f"median:{UPDATE_TAG}",
+        ),
     ),
     "rq1_pendulum_p": dict(
         sweeps=[("cpu_rq1_pendulum_p", None)],
@@ -91,12 +139,34 @@ STUDIES = {
         what="Study 4a, RQ1 conditioning under partial observability (the paper's fig:exp_conditioning on Pendulum-P-v1): "
         "td3_gpt_pomdp, the four conditionings at context 10 and obs_only at context 1, seeds 1 2 3, 15k steps "
         "(sweeps/cpu_rq1_pendulum_p.sh)",
+        claims=[
+            c
+            for other in ("obs_only", "interleaved", "cross_attn")
+            for c in claim(
+                f"EmbedConcat above {other} (context 10)",
+                PEN_P,
+                f"{EMBED}+context_len=10",
+                f"conditioning={other}+context_len=10",
+                "greater",
+                "final",
+                "best",
+            )
+        ]
+        + claim(
+            "control, not a claim of the paper: a 10-step context above a memoryless one (obs_only)",
+            PEN_P,
+            f"{OBS}+context_len=10",
+            f"{OBS}+context_len=1",
+            "greater",
+            "final",
+        ),
     ),
     "rq1_hopper_p": dict(
         sweeps=[("cpu_rq1_hopper_p", None)],
         planned=6,
         what="Study 4b, RQ1 conditioning on a MuJoCo-POMDP (the paper's fig:exp_conditioning on Hopper-P-v4): td3_gpt_pomdp, "
         "obs_only against embed_concat at context 10, seeds 1 2 3, 50k steps (sweeps/cpu_rq1_hopper_p.sh)",
+        claims=claim("EmbedConcat above ObsOnly", HOP_P, EMBED, OBS, "greater", "final", "best"),
     ),
     "latent": dict(
         sweeps=[("cpu_compare_mujoco", SEPARATE)],
@@ -429,6 +499,80 @@ def rq3_slicing(study, groups):
     return early, update
 
 
+MEASURES = {
+    "final": "final eval return",
+    "best": "best eval return after learning starts",
+    "early_first:last": "mean reward of the first context-1 eval steps, last evaluation",
+    "early_first:all": "mean reward of the first context-1 eval steps, every evaluation after learning starts",
+}
+
+
+def measure_name(measure):
+    return MEASURES.get(measure) or f"median of {measure.split(':', 1)[1]} over the run"
+
+
+def early_first(run, which):
+    """A run's mean eval/early_reward_KK over the first context-1 steps (which within-episode slicing never trains):
+    at its last evaluation ("last") or averaged over every evaluation after learning starts ("all")."""
+    context = int(float(run.args.get("context_len", 10)))
+    tags = {int(m.group(1)): t for t in run.scalars for m in [figures.EARLY_TAG.match(t)] if m}
+    first = [tags[k] for k in sorted(tags) if k < context - 1]
+    if not first:
+        return None
+    steps = sorted(set.intersection(*(set(run.scalars[t][0].tolist()) for t in first)))
+    steps = steps[-1:] if which == "last" else [x for x in steps if x > table.learning_starts(run)]
+    per_eval = [np.mean([run.scalars[t][1][run.scalars[t][0] == x][-1] for t in first]) for x in steps]
+    return float(np.mean(per_eval)) if per_eval else None
+
+
+def measure_values(measure, runs):
+    """One value per run of a claim's measure (None where the run did not log it): "final" (the last eval return),
+    "best" (the highest eval return after learning starts), "median:TAG" (the median of TAG over the run), or
+    "early_first:last|all" (early_first)."""
+    out = []
+    for r in runs:
+        if measure in ("final", "best"):
+            steps, values = r.scalars.get(RETURN_TAG, (np.array([]), np.array([])))
+            v = (
+                None
+                if not len(values)
+                else values[-1]
+                if measure == "final"
+                else table.best_after_learning_starts(r, steps, values)
+            )
+        elif measure.startswith("median:"):
+            tag = measure.split(":", 1)[1]
+            v = np.median(r.scalars[tag][1]) if tag in r.scalars and len(r.scalars[tag][1]) else None
+        elif measure.startswith("early_first:"):
+            v = early_first(r, measure.split(":", 1)[1])
+        else:
+            raise ValueError(f"unknown measure {measure!r}")
+        out.append(None if v is None else float(v))
+    return out
+
+
+def verdicts(study, groups):
+    """Each claim of the study with its arms' per-seed values and bench/verdict.py's verdict on them."""
+    named = {(env, group_name(study, label, runs)): runs for (env, label), runs in groups.items()}
+    out = []
+    for c in STUDIES[study].get("claims", []):
+        a, b = (named.get((c["env"], arm), []) for arm in (c["a"], c["b"]))
+        va, vb = measure_values(c["measure"], a), measure_values(c["measure"], b)
+        out.append(
+            dict(
+                c,
+                seeds_a=[r.seed for r in a],
+                seeds_b=[r.seed for r in b],
+                values_a=va,
+                values_b=vb,
+                mean_a=stat(va),
+                mean_b=stat(vb),
+                **verdict.verdict(va, vb, c["kind"]),
+            )
+        )
+    return out
+
+
 def report(study, out, command, report_only, meta, written, notes):
     """The results report of <out>/runs/<study> into <out>/<study>/ and the study's summary; False on an error."""
     spec = STUDIES[study]
@@ -469,6 +613,7 @@ def report(study, out, command, report_only, meta, written, notes):
                 summary["grad_norms"], summary["grad_norm_ratios"] = rq2_grad_norms(study, groups)
             if study == "rq3_slicing":
                 summary["early_rewards"], summary["update_time"] = rq3_slicing(study, groups)
+            summary["verdicts"] = verdicts(study, groups)
     write_json(os.path.join(report_dir, "summary.json"), summary, written)
     write_text(os.path.join(report_dir, "summary.md"), summary_md(summary, command, report_dir), written)
     return ok
@@ -491,7 +636,8 @@ def summary_md(s, command, report_dir):
             "",
             "## Eval return",
             "",
-            "Mean ± standard error over seeds; final: each run's last evaluation, best: its best one.",
+            "Mean ± standard error over seeds; final: each run's last evaluation, best: its best one after its learning "
+            "starts (an evaluation before it scores the untrained policy).",
             "",
             "| env | group | report group | seeds | steps | final | best |",
             "|---|---|---|---|---|---|---|",
@@ -553,6 +699,27 @@ def summary_md(s, command, report_dir):
             lines.append(
                 f"| {e['env']} | {e['name']} | {e['n']} | {first} | {fmt(e['first'], 3)} | {later} | {fmt(e['later'], 3)} | "
                 f"{fmt(u['update_time'])} | {fmt_ratio(u['ratio_to_within_episode'])} |"
+            )
+    if s.get("verdicts"):
+        lines += [
+            "",
+            "## Verdicts",
+            "",
+            "REPRODUCTION.md's rule (bench/verdict.py): d = mean(A) − mean(B) with Welch's standard error over seeds; "
+            "resolved when |d| > 2 s.e. and d's sign holds in more than half of the seed pairs. A claim that A is "
+            "higher holds when resolved with d > 0, does not hold when resolved with d < 0, is direction consistent, "
+            "not resolved when d > 0 otherwise, and no difference detected when d ≤ 0 otherwise; a parity claim is no "
+            "difference detected or (resolved) does not hold; an arm with fewer than 2 seeds is not measured.",
+            "",
+            "| claim | env | measure | A | B | A (seeds) | B (seeds) | d ± s.e. | verdict |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for v in s["verdicts"]:
+            seeds = lambda m, k: f"{fmt(m)} ({','.join(str(x) for x in v[k])})" if m else "-"  # noqa: E731
+            d = "-" if v["verdict"] == verdict.NOT_MEASURED else verdict.fmt(v, 3 if abs(v["d"]) < 10 else 1)
+            lines.append(
+                f"| {v['claim']} | {v['env']} | {measure_name(v['measure'])} | {v['a']} | {v['b']} | "
+                f"{seeds(v['mean_a'], 'seeds_a')} | {seeds(v['mean_b'], 'seeds_b')} | {d} | **{v['verdict']}** |"
             )
     return "\n".join(lines + [""] + provenance(command, THREADS))
 

@@ -267,6 +267,40 @@ def test_rq2_summary_numbers(campaign, made):
     assert md.rstrip().splitlines()[-1].startswith("- date: ")
 
 
+def test_rq2_verdicts_follow_the_rule_on_the_known_values(campaign, made):
+    # separate's finals are 251 and 252, shared's 599 and 598, frozen's 149 and 148 (no run names --learning-starts,
+    # so best is the highest of all evaluations): d and its Welch s.e. by hand, and bench/verdict.py's rule on them
+    _, known, _ = campaign
+    out, _ = made
+    s = summary(out, "rq2_sharing")
+    rows = {(v["claim"], v["measure"]): v for v in s["verdicts"]}
+    assert len(rows) == 6
+    k = known["rq2_sharing"]
+
+    def final(name):
+        return [k[name][seed][0][-1] for seed in sorted(k[name])]
+
+    v = rows[("a shared backbone collapses: separate above shared", "final")]
+    assert (v["values_a"], v["values_b"], v["seeds_a"], v["seeds_b"]) == (final("separate"), final("shared"), [1, 2], [1, 2])
+    assert v["d"] == pytest.approx(251.5 - 598.5) and v["se"] == pytest.approx(math.sqrt(0.5 / 2 + 0.5 / 2))
+    assert v["verdict"] == "does not hold" and v["kind"] == "greater" and v["pairs_with_sign"] == 1.0
+    v = rows[("frozen on par with separate", "best")]
+    assert v["values_a"] == [max(k["frozen"][seed][0]) for seed in (1, 2)] and v["verdict"] == "does not hold"
+    tag = "grad_norm/critic_backbone"
+    v = rows[("a shared backbone's gradient norms grow to extreme values: shared's above separate's", f"median:{tag}")]
+    medians = {name: [statistics.median(k[name][seed][1][tag]) for seed in (1, 2)] for name in ("shared", "separate")}
+    assert v["values_a"] == pytest.approx(medians["shared"]) and v["values_b"] == pytest.approx(medians["separate"])
+    sys.path.insert(0, os.path.join(REPO, "bench"))
+    import verdict
+
+    expected = verdict.verdict(medians["shared"], medians["separate"], "greater")
+    assert v["verdict"] == expected["verdict"] and v["d"] == pytest.approx(expected["d"], rel=1e-6)
+    with open(os.path.join(out, "rq2_sharing", "summary.md")) as f:
+        md = f.read()
+    assert "## Verdicts" in md and "| frozen on par with separate | HalfCheetah-v4 | final eval return |" in md
+    assert "d = -347.0 ± 0.7 (490.7 s.e., Welch df 2.0; 4/4 seed pairs with d's sign) | **does not hold** |" in md
+
+
 def test_rq3_summary_numbers(campaign, made):
     _, known, _ = campaign
     out, _ = made
