@@ -152,8 +152,9 @@ class Args:
     # The paper's research switches
     conditioning: Literal["obs_only", "embed_concat"] = "obs_only"
     """RQ1: what the tokens hold: ObsOnly, or EmbedConcat of (o_n, a_{n-1}, r_n) (one token per step)"""
-    sharing: Literal["separate", "shared", "frozen"] = "separate"
-    """RQ2: separate backbones; one shared by actor and critic losses; shared but frozen for the critic (actor loss only)"""
+    sharing: Literal["separate", "shared", "frozen", "shared_detach_q"] = "separate"
+    """RQ2: separate backbones; one shared by actor and critic losses; shared but frozen for the critic (actor loss only);
+    shared_detach_q, an ablation the paper does not have: shared, the actor loss reaching the backbone through pi(h) only"""
     slicing: Literal["within_episode", "cross_episode", "every_token"] = "cross_episode"
     """RQ3: train steps with a full in-episode window; every step with windows crossing episodes; a loss at every token"""
     masking: Literal["none", "zeros", "first_obs"] = "first_obs"
@@ -788,7 +789,9 @@ def update_actor(agent, actor_optimizer, batch):
         with torch.no_grad():  # the critic's backbone gets no update from the actor loss
             h_critic = agent.critic_backbone(batch.window, batch.read_step)
     else:
-        h_critic = h_actor.detach() if agent.sharing == "frozen" else h_actor
+        # frozen and the shared_detach_q ablation: Q reads h detached, so the actor loss reaches the backbone through
+        # pi(h) only (shared_detach_q keeps the critic loss on the backbone, frozen does not)
+        h_critic = h_actor.detach() if agent.sharing in ("frozen", "shared_detach_q") else h_actor
     q = agent.qf1(h_critic, agent.actor(h_actor))
     actor_loss = -(q * batch.loss_mask).sum() / batch.loss_mask.sum().clamp(min=1.0)
     agent.zero_grad(set_to_none=True)

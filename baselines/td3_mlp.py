@@ -129,8 +129,9 @@ class Args:
     """App. B scaling: set --n-layer --hidden-dim from MODEL_SIZES (None: no preset)"""
 
     # App. B's sharing study (Additional RQ2)
-    encoder: Literal["none", "shared", "separate", "frozen"] = "none"
-    """App. B: none; one observation encoder shared by both losses; one each (separate); shared but frozen for the critic"""
+    encoder: Literal["none", "shared", "separate", "frozen", "shared_detach_q"] = "none"
+    """App. B: none; one observation encoder shared by both losses; one each (separate); shared but frozen for the critic;
+    shared_detach_q, an ablation the paper does not have: shared, the actor loss reaching it through pi(h) only"""
     encoder_dim: int = 256
     """the width of the observation encoder, Linear(obs_dim, encoder_dim) + ReLU"""
 
@@ -624,7 +625,9 @@ def update_actor(agent, actor_optimizer, batch):
         with torch.no_grad():  # the critic's backbone gets no update from the actor loss
             h_critic = agent.critic_backbone(batch.window, batch.read_step)
     else:
-        h_critic = h_actor.detach() if agent.encoder == "frozen" else h_actor
+        # frozen and the shared_detach_q ablation: Q reads h detached, so the actor loss reaches the backbone through
+        # pi(h) only (shared_detach_q keeps the critic loss on the backbone, frozen does not)
+        h_critic = h_actor.detach() if agent.encoder in ("frozen", "shared_detach_q") else h_actor
     q = agent.qf1(h_critic, agent.actor(h_actor))
     actor_loss = -(q * batch.loss_mask).sum() / batch.loss_mask.sum().clamp(min=1.0)
     agent.zero_grad(set_to_none=True)

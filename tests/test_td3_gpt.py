@@ -377,7 +377,7 @@ def same(before, module):
     return all(torch.equal(a, b) for a, b in zip(before, module.parameters()))
 
 
-@pytest.mark.parametrize("sharing", ["separate", "shared", "frozen"])
+@pytest.mark.parametrize("sharing", ["separate", "shared", "frozen", "shared_detach_q"])
 @pytest.mark.parametrize("slicing", ["cross_episode", "every_token"])
 def test_sharing_gradient_flow(sharing, slicing):
     torch.manual_seed(0)
@@ -394,7 +394,7 @@ def test_sharing_gradient_flow(sharing, slicing):
     stats = td3_gpt.update_critic(agent, target, q_opt, batch, args, low, high)
     assert not same(heads, agent.qf1)
     assert same(actor_head, agent.actor)
-    if sharing == "shared":
+    if sharing in ("shared", "shared_detach_q"):
         assert not same(actor_bb, agent.actor_backbone) and stats["grad_norm/critic_backbone"] > 0
     elif sharing == "frozen":
         assert same(actor_bb, agent.actor_backbone) and stats["grad_norm/critic_backbone"] == 0
@@ -416,6 +416,40 @@ def test_sharing_gradient_flow(sharing, slicing):
     assert n_params == len(list(agent.actor_parameters())) + len(list(agent.qf1.parameters())) * 2 + (
         len(list(agent.critic_backbone.parameters())) if sharing == "separate" else 0
     )
+
+
+def actor_step_backbone_grads(sharing):
+    """The backbone's gradients of one actor step of td3_gpt under `sharing`, from the same weights and batch."""
+    torch.manual_seed(0)
+    args = small_args(sharing=sharing)
+    agent = td3_gpt.ActorCritic(FakeVecEnv, args)
+    batch = filled_buffer(args).sample(args.batch_size)
+    td3_gpt.update_actor(agent, torch.optim.SGD(agent.actor_parameters(), lr=0.0), batch)
+    return [p.grad.clone() for p in agent.actor_backbone.parameters()]
+
+
+def test_shared_detach_q_ablation_cuts_only_the_actor_loss_path_through_q():
+    # study 2's ablation: a shared backbone whose actor loss reaches it through pi(h) alone (Q reads h detached), as
+    # frozen's does, while the critic loss still trains it, as shared's does
+    ablation, frozen, shared = (actor_step_backbone_grads(s) for s in ("shared_detach_q", "frozen", "shared"))
+    assert all(torch.equal(a, f) for a, f in zip(ablation, frozen))
+    assert not all(torch.allclose(a, s) for a, s in zip(ablation, shared))  # shared's gradient has the Q(h, .) path too
+    torch.manual_seed(0)
+    args = small_args(sharing="shared_detach_q")
+    agent = td3_gpt.ActorCritic(FakeVecEnv, args)
+    assert agent.critic_backbone is agent.actor_backbone
+    assert {id(p) for p in agent.actor_backbone.parameters()} <= {id(p) for p in agent.critic_parameters()}
+    before = snapshot(agent.actor_backbone)
+    stats = td3_gpt.update_critic(
+        agent,
+        copy.deepcopy(agent),
+        torch.optim.Adam(agent.critic_parameters(), lr=1e-3),
+        filled_buffer(args).sample(args.batch_size),
+        args,
+        torch.full((2,), -2.0),
+        torch.full((2,), 2.0),
+    )
+    assert stats["grad_norm/critic_backbone"] > 0 and not same(before, agent.actor_backbone)
 
 
 def test_truncation_bootstraps_and_termination_does_not():
