@@ -364,19 +364,15 @@ def status_line(meta, copied):
     return f"all {k} runs finished"
 
 
-def grid_labels(exp_name):
-    """benchmark.sh's grid labels of an exp name: td3_gpt+slicing=x+masking=y -> [("slicing", "x"), ("masking", "y")]."""
-    return [tuple(part.split("=", 1)) for part in exp_name.split("+")[1:] if "=" in part]
-
-
 def group_name(study, label, runs):
     """The name a summary gives a group: rq2 by its sharing, rq3 by its grid values, others by their grid labels."""
     run = runs[0]
-    suffix = label[len(run.exp_name) :] if label.startswith(run.exp_name) else ""  # group-by auto's ",key=value"
+    suffix = label[len(run.exp_name) :] if label.startswith(run.exp_name) else ""
+    suffix = suffix[suffix.index(",") :] if "," in suffix else ""  # group-by auto's ",key=value", not its "+key=value"
     if study == "rq2_sharing":
-        return (run.args.get("sharing") or dict(grid_labels(run.exp_name)).get("sharing", "separate")) + suffix
-    if study == "rq3_slicing" and grid_labels(run.exp_name):
-        return "+".join(v for _, v in grid_labels(run.exp_name)) + suffix
+        return (run.args.get("sharing") or dict(logs.grid_labels(run.exp_name)).get("sharing", "separate")) + suffix
+    if study == "rq3_slicing" and logs.grid_labels(run.exp_name):
+        return "+".join(v for _, v in logs.grid_labels(run.exp_name)) + suffix
     return label.split("+", 1)[1] if "+" in run.exp_name else label
 
 

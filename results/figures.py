@@ -85,24 +85,42 @@ def plot_grad_norms(groups, path, smoothing=1):
     envs = _envs(groups)
     if not tags:
         return None
-    fig, axes = plt.subplots(len(envs), len(tags), figsize=(4.2 * len(tags), 3.4 * len(envs)), squeeze=False)
+    fig, axes = plt.subplots(len(envs), len(tags), figsize=(4.2 * len(tags), 3.4 * len(envs) + 0.6), squeeze=False)
+    labels = sorted({label for _, label in groups})
+    colors = {label: f"C{i % 10}" for i, label in enumerate(labels)}  # one colour per group in every panel
     for i, (row, env) in enumerate(zip(axes, envs)):
         for ax, tag in zip(row, tags):
+            zero = []
             for (group_env, label), runs in groups.items():
                 if group_env != env:
                     continue
                 series = [(r.scalars[tag][0], smooth(r.scalars[tag][1], smoothing)) for r in runs if tag in r.scalars]
+                if series and all(not np.any(values) for _, values in series):
+                    zero.append(label)  # no gradient at all (a frozen or absent backbone): said, not drawn as a line
+                    continue
                 curve = aggregate(series)
                 if curve is not None:
                     steps, mean, se, n = curve
-                    _band(ax, steps, mean, se, f"{label} (n={n}{cut_note(series)})")
-            ax.set_yscale("symlog", linthresh=1e-3)  # one rule for every panel: log, and zeros (frozen) still drawn
+                    ax.plot(steps, mean, color=colors[label], linewidth=1.5, label=label)
+                    ax.fill_between(steps, mean - se, mean + se, color=colors[label], alpha=0.25, linewidth=0)
+            ax.set_yscale("log" if ax.lines else "linear")
             ax.set_title(f"{env}: {tag}", fontsize=9)
+            if zero:
+                ax.text(0.02, 0.02, "0 throughout: " + ", ".join(zero), transform=ax.transAxes, fontsize=7, va="bottom")
             _steps_axis(ax, label=i == len(envs) - 1)  # one x label per column, under the bottom row
             ax.grid(alpha=0.3)
-            if ax.lines:
-                ax.legend(fontsize=7)
-    return _save(fig, path, "gradient norms (RQ2)\nmean ± standard error over seeds")
+    # one legend for the figure, under the panels, where it covers no curve and no tick
+    counts = {}
+    for (_, label), runs in groups.items():
+        counts[label] = max(counts.get(label, 0), len(runs))
+    handles = [plt.Line2D([], [], color=colors[label], linewidth=1.5) for label in labels]
+    names = [f"{label} (n={counts[label]})" for label in labels]
+    fig.legend(handles, names, loc="lower center", ncol=min(len(labels), 4), fontsize=8, frameon=False)
+    fig.suptitle("gradient norms\nmean ± standard error over seeds", fontsize=10)
+    fig.tight_layout(rect=(0, 0.6 / fig.get_figheight() * math.ceil(len(labels) / 4), 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def early_rewards(runs):

@@ -142,6 +142,11 @@ def load_runs(paths, envs=None):
     return runs, notes
 
 
+def grid_labels(exp_name):
+    """benchmark.sh's grid labels of an exp name: td3_gpt+slicing=x+masking=y -> [("slicing", "x"), ("masking", "y")]."""
+    return [tuple(part.split("=", 1)) for part in exp_name.split("+")[1:] if "=" in part]
+
+
 def differing(runs):
     """The arguments (run settings, not NOT_SETTINGS) whose values differ between runs."""
     keys = sorted({k for r in runs for k in r.args} - NOT_SETTINGS)
@@ -159,11 +164,19 @@ def group_runs(runs, by="auto"):
     """
     if by == "auto":
         label = {}
+        # a run named without grid labels beside runs of its agent that have them (study 2's separate runs, named td3_gpt
+        # beside td3_gpt+sharing=shared) is labelled with its own values of them: td3_gpt+sharing=separate, so a legend
+        # says what it is (a run with labels of its own keeps them: within_episode has no masking to name)
+        grid = {}
+        for r in runs:
+            grid.setdefault((r.env, r.agent), set()).update(k for k, _ in grid_labels(r.exp_name))
         for name in {(r.env, r.exp_name) for r in runs}:
             members = [r for r in runs if (r.env, r.exp_name) == name]
             keys = differing(members)
             for r in members:
-                label[id(r)] = r.exp_name + "".join(f",{k}={r.args.get(k, '-')}" for k in keys)
+                missing = [] if grid_labels(r.exp_name) else sorted(grid[(r.env, r.agent)])
+                named = r.exp_name + "".join(f"+{k}={r.args[k]}" for k in missing if k in r.args)
+                label[id(r)] = named + "".join(f",{k}={r.args.get(k, '-')}" for k in keys)
     elif by == "name":
         label = {id(r): r.exp_name for r in runs}
     else:

@@ -241,7 +241,8 @@ def test_rq2_summary_numbers(campaign, made):
         )
     ]
     check_returns(s, "rq2_sharing", known)
-    assert {g["name"]: g["group"] for g in s["groups"]}["separate"] == "td3_gpt"
+    # the separate runs are named td3_gpt; the report labels them by their sharing, as the other groups are labelled
+    assert {g["name"]: g["group"] for g in s["groups"]}["separate"] == "td3_gpt+sharing=separate"
     assert s["wall_time"]["seconds_total"] == sum(known["seconds"]["rq2_sharing"])
     assert s["wall_time"]["longest_seconds"] == max(known["seconds"]["rq2_sharing"]) == 2026
     means = {}
@@ -263,7 +264,7 @@ def test_rq2_summary_numbers(campaign, made):
             assert r["max"] == pytest.approx(means[(name, tag)][1] / means[("separate", tag)][1], rel=1e-6)
     with open(os.path.join(out, "rq2_sharing", "summary.md")) as f:
         md = f.read()
-    assert "| HalfCheetah-v4 | separate | td3_gpt | 2 (1,2) |" in md and "## Provenance" in md
+    assert "| HalfCheetah-v4 | separate | td3_gpt+sharing=separate | 2 (1,2) |" in md and "## Provenance" in md
     assert md.rstrip().splitlines()[-1].startswith("- date: ")
 
 

@@ -160,6 +160,25 @@ def test_aggregate_mean_and_standard_error():
     assert logs.smooth(np.array([1.0, 3.0, 5.0, 7.0]), 2).tolist() == [1.0, 2.0, 4.0, 6.0]
 
 
+def test_a_run_named_without_grid_labels_is_labelled_by_its_own_values_of_them():
+    # study 2: td3_gpt (sharing separate) beside benchmark.sh's td3_gpt+sharing=shared; a run with labels of its own
+    # (slicing=within_episode beside slicing=cross_episode+masking=zeros) keeps them, and another agent is left alone
+    runs = [
+        logs.Run("a", "E-v1", "td3_gpt", 1, {"sharing": "separate"}),
+        logs.Run("b", "E-v1", "td3_gpt+sharing=shared", 1, {"sharing": "shared"}),
+        logs.Run("c", "E-v1", "td3_mlp", 1, {}),
+        logs.Run("d", "E-v1", "x+slicing=within_episode", 1, {"slicing": "within_episode", "masking": "zeros"}),
+        logs.Run("e", "E-v1", "x+slicing=cross_episode+masking=zeros", 1, {"slicing": "cross_episode", "masking": "zeros"}),
+    ]
+    assert sorted(label for _, label in logs.group_runs(runs)) == [
+        "td3_gpt+sharing=separate",
+        "td3_gpt+sharing=shared",
+        "td3_mlp",
+        "x+slicing=cross_episode+masking=zeros",
+        "x+slicing=within_episode",
+    ]
+
+
 def test_best_counts_only_the_evaluations_after_learning_starts():
     # evaluations at 5k and 10k score the untrained policy of a run with --learning-starts 10000: its best is -10.0
     # (at 15k), not -3.0; a run whose hyperparameters do not name it counts every evaluation
