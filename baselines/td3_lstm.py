@@ -13,8 +13,8 @@ meaning:
 Choices the paper leaves open, made here:
   * Token inputs of step n are o_n, a_{n-1} and r_n (the reward that came with o_n); at an episode's
     first step a_{n-1} = 0 and r_n = 0.
-  * The backbone is an LSTM (the paper's LSTM baselines: 1 layer, 256) run over each context window from a
-    zero state at the window's first step, so its state at a step is a function of the window alone: the
+  * The backbone is an LSTM (1 layer, as wide as TD3-GPT's d_model: 128; docs/DESIGN.md says why) run over each
+    context window from a zero state at the window's first step, so its state at a step is a function of the window alone: the
     acting state at step t is exactly the training state for that step. h is the LSTM's output (its top
     layer's hidden state) at the read step. Masked steps of earlier episodes enter as the masking says,
     as the GPT's tokens do.
@@ -118,8 +118,8 @@ class Args:
     # LSTM backbone
     context_len: int = 10
     """M, the number of env steps in a context window"""
-    lstm_hidden: int = 256
-    """the width of the LSTM (its hidden and cell states)"""
+    lstm_hidden: int = 128
+    """the width of the LSTM (its hidden and cell states): TD3-GPT's d_model, as SAC-LSTM's is SAC-GPT's (256)"""
     lstm_layers: int = 1
     """the number of stacked LSTM layers"""
     head_hidden: int = 256

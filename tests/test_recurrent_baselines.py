@@ -408,11 +408,14 @@ def test_td3_lstm_sharing_gradient_flow(sharing, slicing):
 
 
 def test_lstm_sizes_are_the_papers():
-    for module in (td3_lstm, sac_lstm):
+    # SAC-LSTM: the paper's SAC table, 256 wide as SAC-GPT's d_model; TD3-LSTM (no width in the TD3 table): by the same
+    # rule TD3-GPT's d_model, 128
+    td3_gpt, sac_gpt = load_module("td3_gpt"), load_module("sac_gpt")
+    for module, width, gpt in ((td3_lstm, 128, td3_gpt), (sac_lstm, 256, sac_gpt)):
         args = module.Args()
-        assert (args.lstm_layers, args.lstm_hidden, args.context_len) == (1, 256, 10)
+        assert (args.lstm_layers, args.lstm_hidden, args.context_len) == (1, width, 10) and gpt.Args().d_model == width
         lstm = module.LSTM(17, 6, args).lstm
-        assert (lstm.num_layers, lstm.hidden_size, lstm.input_size) == (1, 256, 17)
+        assert (lstm.num_layers, lstm.hidden_size, lstm.input_size) == (1, width, 17)
         assert module.LSTM(17, 6, replace(args, conditioning="embed_concat")).lstm.input_size == 17 + 6 + 1
 
 
