@@ -453,6 +453,32 @@ def rq2_grad_norms(study, groups):
     return entries, ratios
 
 
+Q_TAG = "losses/qf1_values"
+WINDOW = 10000  # env steps per row of rq2's windowed table
+
+
+def rq2_windows(study, groups):
+    """Per group and 10k-step window: each run's median of each backbone's grad norm and of Q1(s, a) on the sampled
+    batch (losses/qf1_values: the Q scale, which a critic-loss gradient grows with), mean over seeds."""
+    out = []
+    for (env, label), runs in groups.items():
+        name = group_name(study, label, runs)
+        last = max((int(r.scalars[t][0][-1]) for r in runs for t in GRAD_TAGS + (Q_TAG,) if t in r.scalars), default=0)
+        for start in range(0, last, WINDOW):
+            row = {"env": env, "name": name, "steps": [start, start + WINDOW]}
+            for tag in GRAD_TAGS + (Q_TAG,):
+                medians = []
+                for r in runs:
+                    if tag in r.scalars:
+                        steps, values = r.scalars[tag]
+                        inside = values[(steps > start) & (steps <= start + WINDOW)]
+                        medians.append(float(np.median(inside)) if len(inside) else None)
+                row[tag] = stat(medians)
+            if any(row[t] for t in GRAD_TAGS + (Q_TAG,)):
+                out.append(row)
+    return out
+
+
 def rq3_slicing(study, groups):
     """Per group: the mean early reward of the first context-1 eval steps (never trained by within-episode slicing)
     and of the steps after, at each run's last evaluation; the update time (each run's median over its log windows) and
@@ -607,6 +633,7 @@ def report(study, out, command, report_only, meta, written, notes):
             summary["wall_time"] = wall_time(runs)
             if study == "rq2_sharing":
                 summary["grad_norms"], summary["grad_norm_ratios"] = rq2_grad_norms(study, groups)
+                summary["windows"] = rq2_windows(study, groups)
             if study == "rq3_slicing":
                 summary["early_rewards"], summary["update_time"] = rq3_slicing(study, groups)
             summary["verdicts"] = verdicts(study, groups)
@@ -673,6 +700,23 @@ def summary_md(s, command, report_dir):
             lines.append(
                 f"| {e['env']} | {e['name']} | {e['tag']} | {e['n']} | {fmt(e['median'])} | {fmt(e['max'])} | "
                 f"{fmt_ratio(e['median_ratio_to_separate'])} | {fmt_ratio(e['max_ratio_to_separate'])} |"
+            )
+    if s.get("windows"):
+        lines += [
+            "",
+            "## RQ2: gradient norms and the Q scale, per 10k-step window",
+            "",
+            "Per run the median over the window's logged updates, mean ± s.e. over seeds. Q1: losses/qf1_values, the "
+            "critic's value of the sampled batch; a critic-loss gradient scales with it, so a critic backbone's norm is "
+            "read beside it.",
+            "",
+            "| env | group | steps | critic backbone grad norm | actor backbone grad norm | Q1 |",
+            "|---|---|---|---|---|---|",
+        ]
+        for w in s["windows"]:
+            cells = [fmt(w[t], 3 if w[t] and abs(w[t]["mean"]) < 10 else 1) for t in GRAD_TAGS + (Q_TAG,)]
+            lines.append(
+                f"| {w['env']} | {w['name']} | {w['steps'][0] // 1000}k-{w['steps'][1] // 1000}k | " + " | ".join(cells) + " |"
             )
     if s.get("early_rewards"):
         lines += [

@@ -262,9 +262,17 @@ def test_rq2_summary_numbers(campaign, made):
         for tag, r in by_tag.items():
             assert r["median"] == pytest.approx(means[(name, tag)][0] / means[("separate", tag)][0], rel=1e-6)
             assert r["max"] == pytest.approx(means[(name, tag)][1] / means[("separate", tag)][1], rel=1e-6)
+    # the grad norms are logged at steps 1000-1600: one 10k-step window, whose medians are the whole run's
+    windows = {(w["name"], tuple(w["steps"])): w for w in s["windows"]}
+    assert sorted(windows) == [(n, (0, 10000)) for n in ("frozen", "separate", "shared")]
+    for name, runs in known["rq2_sharing"].items():
+        for tag in ("grad_norm/critic_backbone", "grad_norm/actor_backbone"):
+            assert windows[(name, (0, 10000))][tag] == approx_stat([statistics.median(g[tag]) for _, g in runs.values()])
+        assert windows[(name, (0, 10000))]["losses/qf1_values"] is None  # not logged by these runs
     with open(os.path.join(out, "rq2_sharing", "summary.md")) as f:
         md = f.read()
     assert "| HalfCheetah-v4 | separate | td3_gpt+sharing=separate | 2 (1,2) |" in md and "## Provenance" in md
+    assert "## RQ2: gradient norms and the Q scale, per 10k-step window" in md
     assert md.rstrip().splitlines()[-1].startswith("- date: ")
 
 
