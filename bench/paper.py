@@ -900,8 +900,12 @@ def latent(campaign, out, command, report_only, written, notes):
         )
     else:
         summary["tsne"] = "no tsne.png yet" + (" (--report-only: the campaign was not read)" if report_only else "")
-    if report_only:
-        summary["status"] = "--report-only: the campaign was not read"
+    if report_only:  # the copies of study mujoco's runs say how many of the t-SNE's candidate runs finished
+        copies = glob.glob(os.path.join(out, "runs", "mujoco", f"{SEPARATE[0]}__{SEPARATE[1]}__*", "record.json"))
+        summary["status"] = (
+            f"{len(copies)} of study mujoco's {SEPARATE[1]} {SEPARATE[0]} runs finished (its copied runs; --report-only: "
+            "the campaign's models were not read)"
+        )
     summary["made"] = made if os.path.isfile(png) else None
     write_json(os.path.join(folder, "summary.json"), summary, written)
     lines = ["# latent", "", spec["what"] + ".", "", f"Runs: {summary['status']}.", "", f"t-SNE: {summary['tsne']}."]

@@ -377,7 +377,10 @@ def test_latent_keeps_an_existing_tsne(campaign, tmp_path):
         s["tsne"]
         == "--report-only: kept the existing tsne.png, made from HalfCheetah-v4__td3_gpt__1__1 (2026-01-01T00:00:00+00:00)"
     )
-    assert s["made"] == made and s["status"] == "--report-only: the campaign was not read"
+    assert s["made"] == made and s["status"] == (
+        "0 of study mujoco's td3_gpt HalfCheetah-v4 runs finished (its copied runs; --report-only: the campaign's "
+        "models were not read)"
+    )
     # from the campaign: the one finished run with a final model is seed 2's, whose model is no checkpoint: the t-SNE
     # fails (exit status 1), and the earlier tsne.png and its record stay
     stdout = paper("--campaign", root, "--out", out, "--study", "latent", rc=1)
