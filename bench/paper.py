@@ -86,9 +86,10 @@ STUDIES = {
     ),
     "rq2_sharing": dict(
         sweeps=[("cpu_rq2_sharing", None), ("cpu_compare_mujoco", SEPARATE)],
-        planned=9,
+        planned=12,
         what="Study 2, RQ2 actor-critic sharing (the paper's fig:exp_3, fig:grad_norm on one env): td3_gpt on HalfCheetah-v4 "
-        "with --sharing shared and frozen (sweeps/cpu_rq2_sharing.sh); the separate runs are study mujoco's td3_gpt "
+        "with --sharing shared and frozen, and the ablation shared_detach_q (sweeps/cpu_rq2_sharing.sh); the separate "
+        "runs are study mujoco's td3_gpt "
         "HalfCheetah-v4 runs; seeds 1 2 3, 100k steps",
         claims=claim(
             "a shared backbone collapses: separate above shared", HC, "separate", "shared", "greater", "final", "best"
@@ -102,7 +103,17 @@ STUDIES = {
             "median:grad_norm/actor_backbone",
             "median:grad_norm/critic_backbone",
         )
-        + claim("frozen on par with separate", HC, "frozen", "separate", "parity", "final", "best"),
+        + claim("frozen on par with separate", HC, "frozen", "separate", "parity", "final", "best")
+        + claim(
+            "ablation, not a claim of the paper: cutting the actor loss's path through Q's input keeps a shared backbone "
+            "from collapsing (shared_detach_q above shared)",
+            HC,
+            "shared_detach_q",
+            "shared",
+            "greater",
+            "final",
+            "best",
+        ),
     ),
     "rq3_slicing": dict(
         sweeps=[("cpu_rq3_slicing", None)],

@@ -5,9 +5,11 @@ beside Fujimoto et al.'s published TD3 learning curves, with REPRODUCTION.md's v
 The published curves are the `learning_curves/<Env>/TD3_<Env>-v1_<seed>.npy` files of the TD3 authors' repository
 (sfujim/TD3): 10 seeds, each 201 evaluations (the mean return of 10 deterministic episodes, every 5000 steps from step
 0, so index k is step 5000 k), on gym's v1 MuJoCo envs. They are not copied here: --curves names a local copy of that
-folder, and without it the report omits those rows. Protocol differences from this repository's runs: v1 envs
-(mujoco-py) against v4, networks 400-300 against 256-256, batch 100 against 256, 10000 random start steps on
-HalfCheetah (1000 elsewhere) against 10000, 10 seeds against 3.
+folder, and without it the report omits those rows. Protocol differences from this repository's runs, as the code
+version the curves came from (that repository's first upload) sets them: v1 envs (mujoco-py) against v4, Adam at
+its default learning rate 1e-3 against 3e-4, networks 400-300 against 256-256, batch 100 against 256, an episode's
+updates made at its end (as many as its steps) against one after each step, 10 seeds against 3; 10000 random start
+steps in both.
 
     python bench/published_td3.py --cleanrl-runs bench/results/cleanrl_td3_halfcheetah --curves PATH/learning_curves
 """

@@ -232,7 +232,7 @@ def test_rq2_summary_numbers(campaign, made):
     root, known, _ = campaign
     out, _ = made
     s = summary(out, "rq2_sharing")
-    assert s["status"] == "6 of 7 runs finished (the sweep plans 9); the report covers the finished ones"
+    assert s["status"] == "6 of 7 runs finished (the sweep plans 12); the report covers the finished ones"
     assert s["records"]["unfinished"] == [
         next(
             os.path.join("cpu_rq2_sharing", d)
@@ -283,7 +283,8 @@ def test_rq2_verdicts_follow_the_rule_on_the_known_values(campaign, made):
     out, _ = made
     s = summary(out, "rq2_sharing")
     rows = {(v["claim"], v["measure"]): v for v in s["verdicts"]}
-    assert len(rows) == 6
+    assert len(rows) == 8
+    assert [v["verdict"] for v in s["verdicts"] if v["a"] == "shared_detach_q"] == ["not measured"] * 2  # no such run
     k = known["rq2_sharing"]
 
     def final(name):
