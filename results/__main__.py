@@ -109,6 +109,29 @@ def cmd_early(options):
     print(f"wrote {options.out}")
 
 
+def cmd_latent(options):
+    from . import tsne
+
+    try:
+        rows = tsne.latent_table(
+            options.checkpoints,
+            options.agent,
+            options.episodes,
+            options.clusters,
+            options.neighbours,
+            not options.no_untrained,
+            options.max_points,
+        )
+    except tsne.Unsupported as e:
+        raise SystemExit(f"results latent: {e}")
+    table = tsne.latent_markdown(rows, options.neighbours)
+    print(table, end="")
+    if options.out:
+        with open(options.out, "w") as f:
+            f.write(table)
+        print(f"wrote {options.out}")
+
+
 def cmd_tsne(options):
     from . import tsne
 
@@ -196,6 +219,23 @@ def main(argv=None):
     p.add_argument("--action-dim", type=int, default=0)
     p.add_argument("--max-points", type=int, default=3000, help="t-SNE on a random subset of at most this many steps")
     p.set_defaults(func=cmd_tsne)
+
+    p = sub.add_parser(
+        "latent",
+        help="how h_t is organised by action cluster, measured in h-space, against an untrained contrast (study 5)",
+        description="k-NN agreement, silhouette and adjusted mutual information of the action clusters in the space of "
+        "the final hidden states h_t, for each checkpoint and for the first one's agent with fresh weights "
+        "(td3_gpt-style agents; see results/tsne.py's structure)",
+    )
+    p.add_argument("checkpoints", nargs="+", metavar="CHECKPOINT", help="checkpoint files or run folders")
+    p.add_argument("--agent", help="the agent script (default: <exp_name>.py in the repository)")
+    p.add_argument("--episodes", type=int, default=5, help="deterministic eval episodes per checkpoint")
+    p.add_argument("--clusters", type=int, default=6, help="k-means clusters of the actions (the t-SNE's colours)")
+    p.add_argument("--neighbours", type=int, default=10)
+    p.add_argument("--max-points", type=int, default=3000, help="measure a random subset of at most this many steps")
+    p.add_argument("--no-untrained", action="store_true", help="leave out the untrained contrast")
+    p.add_argument("--out", help="also write the table to this markdown file")
+    p.set_defaults(func=cmd_latent)
 
     p = sub.add_parser(
         "critic",

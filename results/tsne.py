@@ -94,11 +94,16 @@ def load_agent(checkpoint_path, agent=None, episodes=5, seed=None, tool="t-SNE")
     return module, net, envs, args, seed, path
 
 
-def collect(checkpoint_path, agent=None, episodes=5, seed=None):
-    """Run `episodes` deterministic eval episodes of a checkpoint; returns h (N, d), actions (N, act_dim), info."""
+def collect(checkpoint_path, agent=None, episodes=5, seed=None, untrained=False):
+    """Run `episodes` deterministic eval episodes of a checkpoint; returns h (N, d), actions (N, act_dim), info.
+    untrained: the checkpoint's agent with fresh weights (its script's initialisation, torch seed 0) instead of its
+    own, the contrast of a model that learned nothing."""
     import torch
 
     module, net, envs, args, seed, path = load_agent(checkpoint_path, agent, episodes, seed)
+    if untrained:
+        torch.manual_seed(0)
+        net = module.ActorCritic(envs, args)
     if not (hasattr(net, "actor_backbone") and hasattr(net, "actor")):
         envs.close()
         raise Unsupported(
@@ -118,7 +123,7 @@ def collect(checkpoint_path, agent=None, episodes=5, seed=None):
     if len(hidden) != len(actions):
         raise Unsupported(f"{module.__file__}: evaluate called actor_backbone and actor unequally: not a td3_gpt-style act()")
     info = {
-        "path": path,
+        "path": path + (" (untrained: fresh weights)" if untrained else ""),
         "env_id": args.env_id,
         "exp_name": args.exp_name,
         "seed": args.seed,
@@ -180,3 +185,70 @@ def plot_tsne(checkpoints, path, agent=None, episodes=5, color="kmeans", cluster
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path, infos
+
+
+def action_clusters(actions, clusters=6):
+    """k-means labels of the actions (k = clusters, or fewer distinct actions), as the t-SNE colours them."""
+    from sklearn.cluster import KMeans
+
+    k = min(clusters, len(np.unique(actions, axis=0)))
+    return KMeans(n_clusters=k, n_init=10, random_state=0).fit(actions).labels_
+
+
+def structure(hidden, labels, neighbours=10, max_points=3000, seed=0):
+    """How h_t is organised by action cluster, measured in h-space (standardised per dimension), not on a picture:
+
+    knn_agreement: the share of each point's `neighbours` nearest neighbours (Euclidean) that are in its action
+        cluster, against chance (the share two random points would: sum of the clusters' squared shares);
+    silhouette: the action clusters' silhouette score in h-space (-1 to 1: 1 compact and apart, 0 overlapping);
+    ami: the adjusted mutual information of k-means clusters of h (as many as the action clusters) with the action
+        clusters (0: unrelated, 1: the same partition).
+    The action is a smooth function of h_t for any network, so the knn agreement of even an untrained model is above
+    chance: the numbers mean something only against a contrast (an untrained, a collapsed or another conditioning's
+    model)."""
+    from sklearn.cluster import KMeans
+    from sklearn.metrics import adjusted_mutual_info_score, silhouette_score
+    from sklearn.neighbors import NearestNeighbors
+
+    rng = np.random.default_rng(seed)
+    index = np.sort(rng.choice(len(hidden), max_points, replace=False)) if len(hidden) > max_points else np.arange(len(hidden))
+    h, y = hidden[index], np.asarray(labels)[index]
+    h = (h - h.mean(0)) / np.where(h.std(0) > 0, h.std(0), 1.0)
+    k = min(neighbours, len(h) - 1)
+    _, near = NearestNeighbors(n_neighbors=k + 1).fit(h).kneighbors(h)
+    agreement = float((y[near[:, 1:]] == y[:, None]).mean())  # column 0 is the point itself
+    shares = np.bincount(y) / len(y)
+    n_clusters = len(np.unique(y))
+    ok = 1 < n_clusters < len(h)
+    h_labels = KMeans(n_clusters=n_clusters, n_init=10, random_state=0).fit(h).labels_ if ok else np.zeros(len(h), int)
+    return {
+        "points": int(len(h)),
+        "clusters": int(n_clusters),
+        "knn_agreement": agreement,
+        "knn_chance": float((shares**2).sum()),
+        "silhouette": float(silhouette_score(h, y)) if ok else float("nan"),
+        "ami": float(adjusted_mutual_info_score(y, h_labels)) if ok else float("nan"),
+    }
+
+
+def latent_table(checkpoints, agent=None, episodes=5, clusters=6, neighbours=10, untrained=True, max_points=3000):
+    """structure() of each checkpoint's h_t, and (untrained) of the first checkpoint's agent with fresh weights; rows."""
+    rows = []
+    runs = [(c, False) for c in checkpoints] + ([(checkpoints[0], True)] if untrained else [])
+    for checkpoint, fresh in runs:
+        hidden, actions, info = collect(checkpoint, agent, episodes, untrained=fresh)
+        rows.append(dict(info, **structure(hidden, action_clusters(actions, clusters), neighbours, max_points)))
+    return rows
+
+
+def latent_markdown(rows, neighbours=10):
+    lines = [
+        f"| model | env | return | steps | action clusters | {neighbours}-NN agreement (chance) | silhouette | AMI |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| `{r['path']}` | {r['env_id']} | {r['return']:.1f} | {r['points']} of {r['steps']} | {r['clusters']} | "
+            f"{r['knn_agreement']:.3f} ({r['knn_chance']:.3f}) | {r['silhouette']:.3f} | {r['ami']:.3f} |"
+        )
+    return "\n".join(lines) + "\n"

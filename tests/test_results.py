@@ -371,6 +371,31 @@ def test_tsne_from_checkpoints(sweep):
     assert np.all(np.abs(actions) <= 2.0) and info["episodes"] == 2
 
 
+def test_latent_structure_measures_on_made_up_points():
+    # two tight blobs far apart, labelled by blob: every neighbour agrees, the silhouette is near 1, k-means on h
+    # recovers the labels (AMI 1); the same points with labels drawn at random: agreement near chance, AMI near 0
+    rng = np.random.default_rng(0)
+    h = np.concatenate([rng.normal(0, 0.01, (100, 4)), rng.normal(5, 0.01, (100, 4))])
+    labels = np.repeat([0, 1], 100)
+    s = tsne.structure(h, labels, neighbours=5)
+    assert s["knn_agreement"] == 1.0 and s["knn_chance"] == 0.5 and s["silhouette"] > 0.99 and s["ami"] == 1.0
+    s = tsne.structure(h, rng.integers(0, 2, 200), neighbours=5)
+    assert abs(s["knn_agreement"] - 0.5) < 0.1 and abs(s["ami"]) < 0.05 and abs(s["silhouette"]) < 0.05
+    assert tsne.structure(h, labels, max_points=50)["points"] == 50
+    assert list(tsne.action_clusters(np.array([[0.0], [0.0], [1.0], [1.0]]), clusters=6)) in ([0, 0, 1, 1], [1, 1, 0, 0])
+
+
+def test_latent_from_a_checkpoint_with_its_untrained_contrast(sweep):
+    run_dir = sorted(glob.glob(str(sweep / "runs" / "Pendulum-v1__td3_gpt+sharing=separate__1__*")))[0]
+    printed = toolkit("latent", run_dir, "--episodes", "1", "--clusters", "3", "--out", "latent.md", cwd=sweep).stdout
+    rows = [line for line in (sweep / "latent.md").read_text().splitlines() if line.startswith("| `")]
+    assert len(rows) == 2 and "(untrained: fresh weights)" in rows[1] and "(untrained" not in rows[0]
+    assert "| Pendulum-v1 |" in rows[0] and "| 200 of 200 | 3 |" in rows[0] and "wrote latent.md" in printed
+    trained, untrained = tsne.collect(run_dir, episodes=1), tsne.collect(run_dir, episodes=1, untrained=True)
+    assert trained[0].shape == untrained[0].shape and not np.allclose(trained[0], untrained[0])
+    assert np.array_equal(untrained[0], tsne.collect(run_dir, episodes=1, untrained=True)[0])  # fresh weights, seeded
+
+
 def test_tsne_says_what_it_does_not_support(tmp_path):
     bad = tmp_path / "bad.cleanrl_model"
     torch.save({"weights": torch.zeros(1)}, bad)
