@@ -38,12 +38,11 @@ lane() {  # lane NAME STUDY[:SEED,SEED...]...: the studies' sweeps (or those see
     done 2>&1 | sed -u "s/^/[$name] /"
 }
 # the lanes' work, from the finished runs' wall times with both cores busy: studies 4a (15 short runs, 4 h), 3 (10
-# runs of 50k, 7 h) and 2 (6 runs of 100k, about 1.3 h each with denormals flushed) in lane 1; study 1's 6 td3_gpt
-# runs (about 1.3 h each) and 6 td3_mlp runs (about 15 min) in lane 2. Study 1's 3 td3_lstm runs take about 5 h each
-# (its update: about 0.25 s per env step, an LSTM's backward over the 10-step window being most of it), so each lane
-# gets some of them, and of study 4b's 6 runs of 50k, by seed: the two lanes never share a run. Study 4b's runs come
-# before td3_lstm's in both lanes: a machine that lasts a few hours then finishes them rather than part of a 5 h run
-lane 1 cpu_rq1_pendulum_p cpu_rq3_slicing cpu_rq2_sharing cpu_rq1_hopper_p:3 cpu_compare_mujoco:3 &
-lane 2 cpu_rq1_hopper_p:1,2 cpu_compare_mujoco:1,2 &
+# runs of 50k, 7 h) and 2 (9 runs of 100k, about 1.3 h each with denormals flushed; its 3 shared_detach_q runs are an
+# ablation) in lane 1; study 1's 6 td3_gpt runs (about 1.3 h each) and 6 td3_mlp runs (about 15 min) in lane 2. Study
+# 1's 3 td3_lstm runs (128 wide: about 1 h each), study 2's ablation and study 4b's 6 runs of 50k are split between the
+# lanes by seed, so that the lanes hold about equal work and never share a run
+lane 1 cpu_rq1_pendulum_p cpu_rq3_slicing cpu_rq2_sharing:1,2 cpu_rq1_hopper_p:3 cpu_compare_mujoco:3 &
+lane 2 cpu_rq1_hopper_p:1,2 cpu_compare_mujoco:1,2 cpu_rq2_sharing:3 &
 wait
 echo "=== campaign done $(date -Is)"
