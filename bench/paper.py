@@ -16,10 +16,14 @@ at a fixed commit (--campaign). For each study this script
    steps that within-episode slicing never trains, against 09..13) and update time relative to within-episode.
    The latent study is the t-SNE of h_t (python -m results tsne) of one finished study-mujoco td3_gpt
    HalfCheetah-v4 run's final model, into <out>/latent/tsne.png.
+4. gives each of the study's claims (STUDIES[...]["claims"]: the paper says arm A is higher than arm B, or alike, on a
+   measure) its verdict by REPRODUCTION.md's rule (bench/verdict.py) on the per-seed values, with the difference, its
+   Welch standard error, t, the degrees of freedom and the seed pairs, in the summary's "Verdicts".
 
 Studies (sweep folders under <campaign>/runs/sweeps/):
   mujoco          cpu_compare_mujoco: td3_gpt, td3_mlp, td3_lstm on HalfCheetah-v4; td3_gpt, td3_mlp on Hopper-v4
-  rq2_sharing     cpu_rq2_sharing (shared, frozen) + cpu_compare_mujoco's td3_gpt HalfCheetah-v4 runs (separate)
+  rq2_sharing     cpu_rq2_sharing (shared, frozen, the ablation shared_detach_q) + cpu_compare_mujoco's td3_gpt
+                  HalfCheetah-v4 runs (separate)
   rq3_slicing     cpu_rq3_slicing: td3_gpt on Hopper-v4, within_episode / cross_episode x first_obs, zeros / every_token
   rq1_pendulum_p  cpu_rq1_pendulum_p: td3_gpt_pomdp on Pendulum-P-v1, four conditionings at context 10, obs_only at 1
   rq1_hopper_p    cpu_rq1_hopper_p: td3_gpt_pomdp on Hopper-P-v4, obs_only vs embed_concat

@@ -56,10 +56,13 @@ def main():
         "",
         __doc__.split("\n\n")[0].replace("\n", " "),
         "",
-        f"Study 1's td3_gpt HalfCheetah-v4 runs took {', '.join(str(s) for s in seconds)} s (mean "
-        f"{base / 3600:.2f} h) for 100k steps on one core beside another run."
+        f"Study 1's td3_gpt HalfCheetah-v4 runs took {', '.join(str(s) for s in seconds)} s for 100k steps on one core "
+        f"beside another run; the estimates scale the longest, {base / 3600:.2f} h."
         if base
         else "No td3_gpt run is committed.",
+        "",
+        f"While this ran: {opts.note or 'nothing else said to be running'} ({os.cpu_count()} CPUs). The arms run in turn, "
+        f"{opts.repeats} times, so that a change of load falls on each.",
         "",
         "| arm | update time per env step (ms), each run | mean | / td3_gpt.py | estimated 100k-step run (h) |",
         "|---|---|---|---|---|",
