@@ -8,6 +8,7 @@ EmbedConcat conditioning (o_n, a_{n-1}, r_n in one token), separate backbones, c
 Every design choice the paper studies is a flag:
   --conditioning  RQ1: obs_only (ObsOnly), interleaved, embed_concat (EmbedConcat), cross_attn (CrossAttn)
   --sharing       RQ2: separate backbones, one shared backbone, or shared with frozen critic gradients
+                  (and shared_detach_q, an ablation not in the paper: docs/DESIGN.md)
   --slicing       RQ3: within_episode, cross_episode (cross-episode slicing), every_token
   --masking       RQ3: what replaces tokens of earlier episodes under cross-episode slicing
 
