@@ -17,7 +17,7 @@ FLAGS=(--total-timesteps "$STEPS" --learning-starts 10000 --eval-freq 5000 --eva
 rc=0
 "${SWEEP[@]}" --env-ids HalfCheetah-v4 Hopper-v4 "$@" -- "$PY" td3_gpt.py "${FLAGS[@]}" || rc=1
 "${SWEEP[@]}" --env-ids HalfCheetah-v4 Hopper-v4 "$@" -- "$PY" baselines/td3_mlp.py "${FLAGS[@]}" || rc=1
-# td3_lstm at TD3-GPT's d_model (its default; named here so that the record says it): --lstm-hidden 256 costs 3x
-# the update (bench/results/td3_lstm_width.md), about 3 h of a core per run here, and is not run here
+# td3_lstm at TD3-GPT's d_model (its default; named here so that the record says it): --lstm-hidden 256 costs 2.3x
+# td3_gpt.py's update (bench/results/td3_lstm_width.md), about 3.2 h of a core per run here, and is not run here
 "${SWEEP[@]}" --env-ids HalfCheetah-v4 "$@" -- "$PY" baselines/td3_lstm.py "${FLAGS[@]}" --lstm-hidden 128 || rc=1
 exit "$rc"
