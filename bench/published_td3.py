@@ -103,7 +103,8 @@ def main():
         "## Verdicts",
         "",
         "The claim tested: td3_mlp.py performs as a full-strength TD3 does (parity), by REPRODUCTION.md's rule "
-        "(bench/verdict.py): no difference detected unless |d| > 2 s.e. (Welch) with d's sign in most seed pairs.",
+        "(bench/verdict.py): no difference detected unless |d| > 2 s.e. (Welch) with d's sign in most seed pairs. "
+        "d = td3_mlp.py's mean minus the other's: positive where td3_mlp.py is higher.",
         "",
         "| td3_mlp.py against | measure | d ± s.e. | verdict |",
         "|---|---|---|---|",
