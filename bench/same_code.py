@@ -26,7 +26,7 @@ SETTINGS = [
     ("td3_gpt.py", ["--env-id", "HalfCheetah-v4", "--sharing", "frozen"]),
     ("baselines/td3_mlp.py", ["--env-id", "HalfCheetah-v4"]),
     ("baselines/td3_mlp.py", ["--env-id", "Hopper-v4"]),
-    ("baselines/td3_lstm.py", ["--env-id", "HalfCheetah-v4"]),
+    ("baselines/td3_lstm.py", ["--env-id", "HalfCheetah-v4", "--lstm-hidden", "128"]),  # study 1's sweep names the width
     ("td3_gpt_pomdp.py", ["--env-id", "Hopper-P-v4", "--conditioning", "obs_only"]),
     ("td3_gpt_pomdp.py", ["--env-id", "Hopper-P-v4", "--conditioning", "embed_concat"]),
 ]
