@@ -524,7 +524,7 @@ def rq3_slicing(study, groups):
                 "first_steps": [first[0], first[-1]] if first else None,
                 "later_steps": [later[0], later[-1]] if later else None,
                 "eval_steps": last_steps,
-                "first": stat([mean_over(i, first) for i in range(len(runs))]) if first else None,
+                "first": stat([early_first(r, "last") for r in runs]) if first else None,  # the verdicts' measure
                 "later": stat([mean_over(i, later) for i in range(len(runs))]) if later else None,
             }
         )

@@ -200,15 +200,22 @@ def main(argv=None):
     p = logs_parser("early", "RQ3: eval/early_reward_XX at the last evaluation per group", "PNG file")
     p.set_defaults(func=cmd_early)
 
-    p = sub.add_parser(
+    def checkpoint_parser(name, help, description, episodes, checkpoints_help="checkpoint files or run folders"):
+        """A subcommand that runs deterministic eval episodes of checkpoints (tsne, latent, critic)."""
+        p = sub.add_parser(name, help=help, description=description)
+        p.add_argument("checkpoints", nargs="+", metavar="CHECKPOINT", help=checkpoints_help)
+        p.add_argument("--agent", help="the agent script (default: <exp_name>.py in the repository or baselines/)")
+        p.add_argument("--episodes", type=int, default=episodes, help="deterministic eval episodes per checkpoint")
+        return p
+
+    p = checkpoint_parser(
         "tsne",
-        help="t-SNE of final hidden states h_t coloured by action, from checkpoints",
-        description="t-SNE of final hidden states h_t coloured by action (td3_gpt-style agents; see results/tsne.py)",
+        "t-SNE of final hidden states h_t coloured by action, from checkpoints",
+        "t-SNE of final hidden states h_t coloured by action (td3_gpt-style agents; see results/tsne.py)",
+        episodes=5,
+        checkpoints_help="checkpoint files or run folders (one panel each)",
     )
-    p.add_argument("checkpoints", nargs="+", metavar="CHECKPOINT", help="checkpoint files or run folders (one panel each)")
     p.add_argument("--out", required=True, help="PNG file")
-    p.add_argument("--agent", help="the agent script (default: <exp_name>.py in the repository)")
-    p.add_argument("--episodes", type=int, default=5, help="deterministic eval episodes per checkpoint")
     p.add_argument(
         "--color",
         choices=["kmeans", "action"],
@@ -220,16 +227,14 @@ def main(argv=None):
     p.add_argument("--max-points", type=int, default=3000, help="t-SNE on a random subset of at most this many steps")
     p.set_defaults(func=cmd_tsne)
 
-    p = sub.add_parser(
+    p = checkpoint_parser(
         "latent",
-        help="how h_t is organised by action cluster, measured in h-space, against an untrained contrast (study 5)",
-        description="k-NN agreement, silhouette and adjusted mutual information of the action clusters in the space of "
-        "the final hidden states h_t, for each checkpoint and for the first one's agent with fresh weights "
-        "(td3_gpt-style agents; see results/tsne.py's structure)",
+        "how h_t is organised by action cluster, measured in h-space, against an untrained contrast (study 5)",
+        "k-NN agreement, silhouette and adjusted mutual information of the action clusters in the space of the final "
+        "hidden states h_t, for each checkpoint and for the first one's agent with fresh weights (td3_gpt-style "
+        "agents; see results/tsne.py's structure)",
+        episodes=5,
     )
-    p.add_argument("checkpoints", nargs="+", metavar="CHECKPOINT", help="checkpoint files or run folders")
-    p.add_argument("--agent", help="the agent script (default: <exp_name>.py in the repository)")
-    p.add_argument("--episodes", type=int, default=5, help="deterministic eval episodes per checkpoint")
     p.add_argument("--clusters", type=int, default=6, help="k-means clusters of the actions (the t-SNE's colours)")
     p.add_argument("--neighbours", type=int, default=10)
     p.add_argument("--max-points", type=int, default=3000, help="measure a random subset of at most this many steps")
@@ -237,16 +242,14 @@ def main(argv=None):
     p.add_argument("--out", help="also write the table to this markdown file")
     p.set_defaults(func=cmd_latent)
 
-    p = sub.add_parser(
+    p = checkpoint_parser(
         "critic",
-        help="the critic's Q along deterministic episodes against the discounted return that followed (TD3 agents)",
-        description="Q1(s_t, pi(s_t)) beside the discounted return-to-go G_t at each step of deterministic eval episodes, "
-        "from checkpoints of the TD3 agents: Q far above G where an episode terminates is value overestimation "
+        "the critic's Q along deterministic episodes against the discounted return that followed (TD3 agents)",
+        "Q1(s_t, pi(s_t)) beside the discounted return-to-go G_t at each step of deterministic eval episodes, from "
+        "checkpoints of the TD3 agents: Q far above G where an episode terminates is value overestimation "
         "(see results/critic.py)",
+        episodes=3,
     )
-    p.add_argument("checkpoints", nargs="+", metavar="CHECKPOINT", help="checkpoint files or run folders")
-    p.add_argument("--agent", help="the agent script (default: <exp_name>.py in the repository or baselines/)")
-    p.add_argument("--episodes", type=int, default=3, help="deterministic eval episodes per checkpoint")
     p.add_argument("--seed", type=int, help="the eval env's seed (default: the run's eval seed, seed + 100000)")
     p.add_argument("--out", help="also write the tables to this markdown file")
     p.set_defaults(func=cmd_critic)
