@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 ARGS ?=
 
-.PHONY: train test lint report maniskill
+.PHONY: train test test-fast lint report maniskill
 
 $(VENV)/.installed: requirements.txt
 	python3 -m venv $(VENV)
@@ -17,6 +17,11 @@ train: $(VENV)/.installed
 # tests write nothing into the tree: no bytecode, no pytest cache, runs in temporary folders
 test: $(VENV)/.installed
 	PYTHONDONTWRITEBYTECODE=1 $(PY) -m pytest tests -q -p no:cacheprovider
+
+# the fast tier, for work on one file: every test but those that start a subprocess (the agents' end-to-end runs,
+# sweeps, benchmarks), a few minutes; `make test` (and CI) run everything
+test-fast: $(VENV)/.installed
+	PYTHONDONTWRITEBYTECODE=1 $(PY) -m pytest tests -q -p no:cacheprovider --fast
 
 # the formatter and the linter (ruff, configured in pyproject.toml): CI runs this before the tests; `ruff format .` fixes
 # what the first reports

@@ -112,6 +112,7 @@ run_one() {
     fi
     start=$(date +%s)
     export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
+    export PYTHONUNBUFFERED=1  # every line a Python run prints reaches its log when printed (the agents see to it too)
     rc=0
     bash -c "$cmd" >> "$rec/log" 2>&1 < /dev/null 9>&- || rc=$?  # 9>&-: no process the run starts keeps the lock
     echo $(( seconds + $(date +%s) - start )) > "$rec/seconds"

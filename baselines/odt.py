@@ -67,10 +67,9 @@ Choices the paper leaves open, made here:
 import math
 import os
 import random
-import signal
 import sys
 import time
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass
 from typing import NamedTuple, Optional
 
 import gymnasium as gym
@@ -84,9 +83,10 @@ from torch.utils.tensorboard import SummaryWriter
 # run as `python baselines/odt.py`: the repository root holds pomdp_wrappers.py
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import pomdp_wrappers  # noqa: E402, F401  (registers the MuJoCo-POMDP ids, e.g. HalfCheetah-P-v4)
+import run_utils  # noqa: E402
 
-PROGRESS_SECONDS = 30.0
-"""how often the progress line is printed"""
+SCRIPT = os.path.basename(__file__)
+"""this script's name: checkpoints record it, and --resume refuses another script's"""
 CHECKPOINT_FORMAT = 1
 """the layout of this script's checkpoints: --resume and --eval-checkpoint refuse any other"""
 RTG_TARGETS = {
@@ -283,22 +283,6 @@ def check_env(env_id):
         raise ValueError(f"{env_id} has a {type(act_space).__name__} action space: ODT needs continuous (Box) actions")
     if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
         raise ValueError(f"{env_id} has a {obs_space} observation: this agent needs a flat Box observation vector")
-
-
-def cpu_threads():
-    """torch's threads without --threads: OMP_NUM_THREADS where it is set, else the CPUs this process may use (its affinity
-    mask, as SLURM's cpusets set it, capped by a cgroup v2 CPU quota), not the machine's count."""
-    if os.environ.get("OMP_NUM_THREADS", "").isdigit() and int(os.environ["OMP_NUM_THREADS"]) > 0:
-        return int(os.environ["OMP_NUM_THREADS"])
-    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    try:
-        with open("/sys/fs/cgroup/cpu.max") as f:
-            quota, period = f.read().split()
-        if quota != "max":
-            n = min(n, max(1, int(quota) // int(period)))
-    except (OSError, ValueError):
-        pass
-    return n
 
 
 def env_spec(env_id):
@@ -763,15 +747,6 @@ def evaluate(model, env, args, stats, max_ep_len, device, seed):
     return np.array(returns), np.array(lengths), np.array(early).reshape(args.eval_episodes, args.early_steps)
 
 
-def nonfinite(named_values):
-    """The names of the non-finite entries of (name, tensor or float) pairs: a NaN or inf anywhere in a tensor makes its norm
-    non-finite, so one foreach norm and one host sync check them all."""
-    names, values = zip(*named_values)
-    tensors = [torch.as_tensor(v, dtype=torch.float32).reshape(-1) for v in values]
-    finite = torch.stack(torch._foreach_norm(tensors)).isfinite().tolist()
-    return [name for name, ok in zip(names, finite) if not ok]
-
-
 def nonfinite_trajectory(traj):
     """ "FIELD at step K" for the first non-finite action taken, or observation or reward returned, of a rollout (a
     policy with non-finite weights shows first in its actions)."""
@@ -783,39 +758,11 @@ def nonfinite_trajectory(traj):
     return None
 
 
-def stop_run(global_step, what, last_checkpoint):
-    """End the run at the first non-finite value, in one line that names it (exit status 1: sweeps list it as failed)."""
-    raise SystemExit(
-        f"{os.path.basename(__file__)}: error: step {global_step}: non-finite {what}; stopped without "
-        f"writing a checkpoint; the last good one: {last_checkpoint or 'none (no checkpoint was written)'}"
-    )
-
-
-def stop_requests():
-    """SIGTERM (a job's time limit, a SLURM preemption, `kill PID`) asks the run to stop: the returned list gets the
-    signal, and the loop ends the step it is in (never stopping in mid-update), checkpoints it with --save-model, and
-    exits."""
-    received = []
-    signal.signal(signal.SIGTERM, lambda signum, frame: received.append(signum))
-    return received
-
-
-def exit_on_request(where, last_checkpoint):
-    """The end of a run that SIGTERM stopped: one line that names the checkpoint to --resume from, and exit status 143
-    (a shell's status for a process that SIGTERM ended: sweeps count the run as not finished and continue it)."""
-    print(
-        f"{os.path.basename(__file__)}: stopped by SIGTERM at {where}: "
-        + (f"continue with --resume {last_checkpoint}" if last_checkpoint else "no checkpoint (no --save-model)"),
-        file=sys.stderr,
-    )
-    raise SystemExit(128 + signal.SIGTERM)
-
-
 def save_checkpoint(path, *, model, optimizer, scheduler, temperature_optimizer, args, run_name, progress, stats, replay=None):
-    """Write atomically: into a temporary file in the same folder, flushed and fsynced, then renamed over path, so the previous
-    checkpoint stays whole until the new one is complete (a kill or a full disk mid-write loses nothing)."""
+    """Everything --resume needs to continue the run, written atomically (the previous checkpoint stays whole until the
+    new one is complete)."""
     state = {
-        "script": os.path.basename(__file__),
+        "script": SCRIPT,
         "format": CHECKPOINT_FORMAT,
         "args": asdict(args),
         "run_name": run_name,
@@ -831,60 +778,23 @@ def save_checkpoint(path, *, model, optimizer, scheduler, temperature_optimizer,
         "torch_rng": torch.get_rng_state(),
         "buffer": replay.state_dict() if replay is not None else None,
     }
-    tmp = f"{path}.tmp{os.getpid()}"
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(state, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
-def load_checkpoint(path):
-    """A checkpoint this script wrote, in this format; any other file is a ValueError that says what it is."""
-    script = os.path.basename(__file__)
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # a truncated file, or not a torch file at all
-        raise ValueError(
-            f"{path} is not a readable checkpoint ({type(e).__name__}): truncated, or another kind of file"
-        ) from None
-    if not isinstance(checkpoint, dict) or "script" not in checkpoint or "args" not in checkpoint:
-        raise ValueError(f"{path} is not a checkpoint of this project's agents (it records no script)")
-    if checkpoint["script"] != script:
-        raise ValueError(f"{path} was written by {checkpoint['script']}, not {script}: load it with {checkpoint['script']}")
-    if checkpoint.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(
-            f"{path} has checkpoint format {checkpoint.get('format')}; this {script} reads format {CHECKPOINT_FORMAT}"
-        )
-    unknown = sorted(set(checkpoint["args"]) - {f.name for f in fields(Args)})
-    if unknown:
-        raise ValueError(f"{path} has arguments this version of {script} does not know: {', '.join(unknown)}")
-    return checkpoint
+    run_utils.save_atomically(state, path)
 
 
 if __name__ == "__main__":
     args = tyro.cli(Args)
-    cli_args = args
     try:
         check_args(args)
-        checkpoint = load_checkpoint(args.resume or args.eval_checkpoint) if (args.resume or args.eval_checkpoint) else None
-        if checkpoint is not None:  # the checkpoint's own arguments, so the networks match
+        checkpoint = None
+        if args.resume or args.eval_checkpoint:  # the checkpoint's own arguments, so the networks match
+            checkpoint = run_utils.load_checkpoint(args.resume or args.eval_checkpoint, SCRIPT, CHECKPOINT_FORMAT, Args)
             # the device is this machine's: --cuda / --no-cuda of this command (a CPU run can continue on a GPU)
-            args = replace(
-                Args(**checkpoint["args"]),
-                resume=cli_args.resume,
-                eval_checkpoint=cli_args.eval_checkpoint,
-                cuda=cli_args.cuda,
-                threads=cli_args.threads,
+            args = run_utils.resumed_args(
+                args,
+                checkpoint,
+                machine=("resume", "eval_checkpoint", "cuda", "threads"),
+                evaluation=("eval_episodes", "capture_video"),
             )
-            if args.eval_checkpoint:
-                args = replace(
-                    args, eval_episodes=cli_args.eval_episodes, capture_video=cli_args.capture_video, cuda=cli_args.cuda
-                )
         check_env(args.env_id)
         obs_dim, act_dim, action_low, action_high, max_ep_len = env_spec(args.env_id)
         pretraining_left = checkpoint["pretrain_step"] < args.pretrain_updates if checkpoint is not None else True
@@ -897,7 +807,7 @@ if __name__ == "__main__":
         if args.pretrain_buffer and not args.eval_checkpoint and (checkpoint is None or pretraining_left):
             offline, dropped = load_pretrain_trajectories(args.pretrain_buffer, args.env_id, obs_dim, act_dim)
     except ValueError as e:
-        raise SystemExit(f"{os.path.basename(__file__)}: error: {e}")
+        raise SystemExit(f"{SCRIPT}: error: {e}")
     run_name = checkpoint["run_name"] if args.resume else f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
     eval_rtg, online_rtg = rtg_targets(args)
 
@@ -908,15 +818,7 @@ if __name__ == "__main__":
     torch.backends.cudnn.deterministic = args.torch_deterministic
 
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
-    # as many threads as this process has CPUs: torch's default counts the machine's, which oversubscribes a shared node
-    torch.set_num_threads(args.threads or cpu_threads())
-    # flush denormal floats (below 1.2e-38) to zero: the tiny activations and gradients of a collapsed backbone make
-    # CPU kernels several times slower (bench/denormal.py), and no value above that range changes
-    torch.set_flush_denormal(True)
-    print(
-        f"torch threads: {torch.get_num_threads()}"
-        + ("" if args.threads else " (OMP_NUM_THREADS, else the CPUs this process may use; --threads sets it)")
-    )
+    run_utils.set_up_process(args.threads)  # line-buffered output, this process's CPUs as torch threads, no denormals
 
     # env setup: one env for the online rollouts, one for evaluation with its own seeds
     env = make_env(args.env_id, args.seed, args.capture_video and not args.eval_checkpoint, run_name)
@@ -981,9 +883,8 @@ if __name__ == "__main__":
             f"replay {'restored' if checkpoint['buffer'] is not None else 'rebuilt from --pretrain-buffer'})"
         )
 
-    start_time = time.time()
-    last_progress, last_return, last_checkpoint = start_time, float("nan"), args.resume
-    stop_requested = stop_requests()
+    guard = run_utils.RunGuard(SCRIPT, last_checkpoint=args.resume)  # a non-finite value stops the run, SIGTERM after its step
+    last_return = float("nan")
     env_seed = args.seed + progress["iteration"]  # the first reset of this process; a resumed run does not replay episodes
 
     def log_episode(traj, global_step):
@@ -1000,10 +901,7 @@ if __name__ == "__main__":
         print(f"eval at step {global_step}: eval/episodic_return {returns.mean():.2f} +- {returns.std():.2f}")
 
     def checkpoint_now(path):
-        global last_checkpoint
-        bad = nonfinite(list(model.named_parameters()))
-        if bad:  # the weights went non-finite since the last log: keep the last good checkpoint
-            stop_run(progress["global_step"], "weights " + ", ".join(bad[:4]), last_checkpoint)
+        guard.check_weights(progress["global_step"], model)  # non-finite weights: keep the last good checkpoint
         writer.flush()  # the log holds every step up to the checkpoint: a kill after it loses none of them
         save_checkpoint(
             path,
@@ -1017,21 +915,24 @@ if __name__ == "__main__":
             stats=stats,
             replay=replay if args.save_buffer else None,
         )
-        last_checkpoint = path if path.endswith("checkpoint.pt") else last_checkpoint
+        if path.endswith("checkpoint.pt"):  # the final model is not one to --resume from
+            guard.last_checkpoint = path
 
     def add_rollout(traj):
         bad = nonfinite_trajectory(traj)
         if bad:  # before it reaches the replay
-            stop_run(progress["global_step"] + len(traj.rewards), bad, last_checkpoint)
+            guard.stop(progress["global_step"] + len(traj.rewards), bad)
         replay.add(traj)
 
+    # the statistics windows stay here rather than in run_utils.LogWindow: pretraining's go to their own log, by
+    # update, without SPS; an online one is one rollout's updates, its update time per env step of that rollout
     def log_window(log, prefix, sums, count, step):
         logged = {k: (v / count).item() for k, v in sums.items()}  # the window's one host sync
         for k, v in logged.items():
             log.add_scalar(prefix + k, v, step)
         bad = [f"{k} = {v}" for k, v in logged.items() if not np.isfinite(v)]
         if bad:
-            stop_run(progress["global_step"], ", ".join(bad), last_checkpoint)
+            guard.stop(progress["global_step"], ", ".join(bad))
 
     # the trajectories the run starts from: the offline data (ODT), or random-policy episodes
     if offline is not None and (checkpoint is None or checkpoint["buffer"] is None):
@@ -1075,7 +976,9 @@ if __name__ == "__main__":
         pool.trajectories = list(offline)
         pool.rng = np.random.default_rng(args.seed + 1 + progress["pretrain_step"])
         model.train()
-        sums, count, pretrain_start = {}, 0, time.time()
+        sums, count = {}, 0
+        # its own progress line, every 30 s like run_utils.Progress's, but in updates (Progress counts env steps)
+        pretrain_start = last_progress = time.time()
         # pretraining's x axis is the update, not the env step: its own log, in the run folder's pretrain/
         pretrain_writer = SummaryWriter(
             f"runs/{run_name}/pretrain", purge_step=progress["pretrain_step"] + 1 if args.resume else None
@@ -1093,25 +996,25 @@ if __name__ == "__main__":
             if count == 100 or step == args.pretrain_updates:
                 log_window(pretrain_writer, "pretrain/", {k.split("/", 1)[1]: v for k, v in sums.items()}, count, step)
                 sums, count = {}, 0
-            if time.time() - last_progress > PROGRESS_SECONDS or step == args.pretrain_updates:
+            if time.time() - last_progress > 30.0 or step == args.pretrain_updates:
                 last_progress = time.time()
                 rate = step / max(time.time() - pretrain_start, 1e-9)
                 print(
                     f"pretraining update {step}/{args.pretrain_updates} | {rate:.1f} updates/s | "
                     f"nll {out['losses/nll'].item():.3f} | temperature {out['losses/temperature'].item():.4f}"
                 )
-            if args.save_model and (step % args.pretrain_checkpoint_freq == 0 or stop_requested):
+            if args.save_model and (step % args.pretrain_checkpoint_freq == 0 or guard.stop_requested):
                 pretrain_writer.flush()
                 checkpoint_now(f"runs/{run_name}/checkpoint.pt")
-            if stop_requested:  # SIGTERM: the update is whole, and checkpointed with --save-model
+            if guard.stop_requested:  # SIGTERM: the update is whole, and checkpointed with --save-model
                 pretrain_writer.close()
                 writer.close()
-                exit_on_request(f"pretraining update {step}", last_checkpoint)
+                guard.exit_on_request(f"pretraining update {step}")
         pretrain_writer.close()
         log_eval(progress["global_step"])  # the pretrained policy, before any online step
 
     # online finetuning: one episode conditioned on the online target, then --updates-per-rollout updates
-    online_start, online_start_step = time.time(), progress["global_step"]
+    progress_line = run_utils.Progress(progress["global_step"], args.total_timesteps)
     while progress["global_step"] < args.total_timesteps:
         before = progress["global_step"]
         model.eval()  # rollouts act without dropout, as the reference's
@@ -1145,29 +1048,23 @@ if __name__ == "__main__":
                 sums[k] = sums.get(k, 0.0) + v
         update_seconds = time.time() - update_clock
         log_window(writer, "", sums, args.updates_per_rollout, global_step)
-        sps = int((global_step - online_start_step) / (time.time() - online_start))
-        writer.add_scalar("charts/SPS", sps, global_step)
+        writer.add_scalar("charts/SPS", int(progress_line.sps(global_step)), global_step)
         writer.add_scalar("charts/update_time", update_seconds / len(traj.rewards), global_step)
         writer.add_scalar("charts/learning_rate", optimizer.param_groups[0]["lr"], global_step)
         writer.add_scalar("charts/replay_trajectories", len(replay), global_step)
 
         done = global_step >= args.total_timesteps
-        if time.time() - last_progress > PROGRESS_SECONDS or done:
-            last_progress = time.time()
-            eta = (args.total_timesteps - global_step) / max(sps, 1e-9)
-            print(
-                f"step {global_step}/{args.total_timesteps} | SPS {sps} | ETA {eta / 60:.1f} min | last return "
-                f"{last_return:.1f}"
-            )
+        if progress_line.due() or done:
+            progress_line.print(global_step, f"last return {last_return:.1f}")
 
         if (args.eval_freq > 0 and global_step // args.eval_freq > before // args.eval_freq) or done:
             log_eval(global_step)
 
-        if args.save_model and (global_step // args.checkpoint_freq > before // args.checkpoint_freq or stop_requested):
+        if args.save_model and (global_step // args.checkpoint_freq > before // args.checkpoint_freq or guard.stop_requested):
             checkpoint_now(f"runs/{run_name}/checkpoint.pt")
-        if stop_requested:  # SIGTERM: the iteration (its episode and updates) is whole, and checkpointed with --save-model
+        if guard.stop_requested:  # SIGTERM: the iteration (its episode and updates) is whole, checkpointed with --save-model
             writer.close()
-            exit_on_request(f"step {global_step}", last_checkpoint)
+            guard.exit_on_request(f"step {global_step}")
 
     if args.save_model:
         model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"

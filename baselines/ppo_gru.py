@@ -48,10 +48,9 @@ Choices the paper leaves open, made here:
 
 import os
 import random
-import signal
 import sys
 import time
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass
 from typing import Literal, NamedTuple, Optional
 
 import gymnasium as gym
@@ -66,9 +65,10 @@ from torch.utils.tensorboard import SummaryWriter
 # pomdp_wrappers.py lives in the repo root, one level above baselines/
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import pomdp_wrappers  # noqa: F401  (registers the MuJoCo-POMDP ids, e.g. HalfCheetah-P-v4)
+import run_utils
 
-PROGRESS_SECONDS = 30.0
-"""how often the progress line is printed"""
+SCRIPT = os.path.basename(__file__)
+"""this script's name: checkpoints record it, and --resume refuses another script's"""
 CHECKPOINT_FORMAT = 1
 """the layout of this script's checkpoints: --resume and --eval-checkpoint refuse any other"""
 
@@ -228,22 +228,6 @@ def check_env(env_id):
     if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
         raise ValueError(f"{env_id} has a {obs_space} observation: this agent needs a flat Box observation vector")
     return int(np.prod(obs_space.shape)), int(np.prod(act_space.shape))
-
-
-def cpu_threads():
-    """torch's threads without --threads: OMP_NUM_THREADS where it is set, else the CPUs this process may use (its affinity
-    mask, as SLURM's cpusets set it, capped by a cgroup v2 CPU quota), not the machine's count."""
-    if os.environ.get("OMP_NUM_THREADS", "").isdigit() and int(os.environ["OMP_NUM_THREADS"]) > 0:
-        return int(os.environ["OMP_NUM_THREADS"])
-    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    try:
-        with open("/sys/fs/cgroup/cpu.max") as f:
-            quota, period = f.read().split()
-        if quota != "max":
-            n = min(n, max(1, int(quota) // int(period)))
-    except (OSError, ValueError):
-        pass
-    return n
 
 
 class Window(NamedTuple):
@@ -634,12 +618,6 @@ def compute_advantages(agent, rb, args):
     rb.returns[slots] = advantages + values
 
 
-def grad_norm(parameters):
-    """The global L2 norm of the gradients, as one foreach norm on the device (no host sync)."""
-    grads = [p.grad for p in parameters if p.grad is not None]
-    return torch.nn.utils.get_total_norm(grads) if grads else torch.zeros(())
-
-
 def update(agent, optimizer, batch, args):
     """One PPO step on a minibatch, CleanRL's clipped objective and joint loss; returns what is logged (RQ2: the gradient
     norms, before clipping)."""
@@ -679,10 +657,10 @@ def update(agent, optimizer, batch, args):
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     stats = {
-        "grad_norm/actor_backbone": grad_norm(agent.actor_backbone.parameters()),
-        "grad_norm/critic_backbone": grad_norm(agent.critic_backbone.parameters()),
-        "grad_norm/actor": grad_norm(list(agent.actor_mean.parameters()) + [agent.actor_logstd]),
-        "grad_norm/critic": grad_norm(agent.critic.parameters()),
+        "grad_norm/actor_backbone": run_utils.grad_norm(agent.actor_backbone.parameters()),
+        "grad_norm/critic_backbone": run_utils.grad_norm(agent.critic_backbone.parameters()),
+        "grad_norm/actor": run_utils.grad_norm(list(agent.actor_mean.parameters()) + [agent.actor_logstd]),
+        "grad_norm/critic": run_utils.grad_norm(agent.critic.parameters()),
     }
     nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
     optimizer.step()
@@ -743,62 +721,11 @@ def evaluate(agent, normalizer, envs, args, device, seed):
     )
 
 
-def nonfinite(named_values):
-    """The names of the non-finite entries of (name, tensor or float) pairs: a NaN or inf anywhere in a tensor makes its norm
-    non-finite, so one foreach norm and one host sync check them all."""
-    names, values = zip(*named_values)
-    tensors = [torch.as_tensor(v, dtype=torch.float32).reshape(-1) for v in values]
-    finite = torch.stack(torch._foreach_norm(tensors)).isfinite().tolist()
-    return [name for name, ok in zip(names, finite) if not ok]
-
-
-def nonfinite_env_output(actions, next_obs, rewards, infos):
-    """ "env E's FIELD" for the first non-finite action taken, or observation, reward or final observation returned, of
-    a vector-env step (a policy with non-finite weights shows first in its actions)."""
-    final_obs = infos.get("final_obs")
-    fields_ = [("action", actions), ("observation", next_obs), ("reward", rewards)]
-    if final_obs is not None:
-        fields_.append(("final observation", [np.zeros(1) if o is None else np.asarray(o) for o in final_obs]))
-    for field, values in fields_:
-        for env, value in enumerate(values):
-            if not np.isfinite(value).all():
-                return f"env {env}'s {field} {np.asarray(value).reshape(-1)[:8].tolist()}"
-    return None
-
-
-def stop_run(global_step, what, last_checkpoint):
-    """End the run at the first non-finite value, in one line that names it (exit status 1: sweeps list it as failed)."""
-    raise SystemExit(
-        f"{os.path.basename(__file__)}: error: step {global_step}: non-finite {what}; stopped without "
-        f"writing a checkpoint; the last good one: {last_checkpoint or 'none (no checkpoint was written)'}"
-    )
-
-
-def stop_requests():
-    """SIGTERM (a job's time limit, a SLURM preemption, `kill PID`) asks the run to stop: the returned list gets the
-    signal, and the loop ends the iteration it is in (never stopping in mid-update), checkpoints it with --save-model,
-    and exits."""
-    received = []
-    signal.signal(signal.SIGTERM, lambda signum, frame: received.append(signum))
-    return received
-
-
-def exit_on_request(where, last_checkpoint):
-    """The end of a run that SIGTERM stopped: one line that names the checkpoint to --resume from, and exit status 143
-    (a shell's status for a process that SIGTERM ended: sweeps count the run as not finished and continue it)."""
-    print(
-        f"{os.path.basename(__file__)}: stopped by SIGTERM at {where}: "
-        + (f"continue with --resume {last_checkpoint}" if last_checkpoint else "no checkpoint (no --save-model)"),
-        file=sys.stderr,
-    )
-    raise SystemExit(128 + signal.SIGTERM)
-
-
 def save_checkpoint(path, *, agent, optimizer, normalizer, rb, args, run_name, global_step):
-    """Write atomically: into a temporary file in the same folder, flushed and fsynced, then renamed over path, so the previous
-    checkpoint stays whole until the new one is complete (a kill or a full disk mid-write loses nothing)."""
+    """Everything --resume needs to continue the run, written atomically (the previous checkpoint stays whole until the
+    new one is complete)."""
     state = {
-        "script": os.path.basename(__file__),
+        "script": SCRIPT,
         "format": CHECKPOINT_FORMAT,
         "args": asdict(args),
         "run_name": run_name,
@@ -809,62 +736,25 @@ def save_checkpoint(path, *, agent, optimizer, normalizer, rb, args, run_name, g
         "torch_rng": torch.get_rng_state(),
         "rollout": rb.state_dict(),
     }
-    tmp = f"{path}.tmp{os.getpid()}"
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(state, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
-def load_checkpoint(path):
-    """A checkpoint this script wrote, in this format; any other file is a ValueError that says what it is."""
-    script = os.path.basename(__file__)
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # a truncated file, or not a torch file at all
-        raise ValueError(
-            f"{path} is not a readable checkpoint ({type(e).__name__}): truncated, or another kind of file"
-        ) from None
-    if not isinstance(checkpoint, dict) or "script" not in checkpoint or "args" not in checkpoint:
-        raise ValueError(f"{path} is not a checkpoint of this project's agents (it records no script)")
-    if checkpoint["script"] != script:
-        raise ValueError(f"{path} was written by {checkpoint['script']}, not {script}: load it with {checkpoint['script']}")
-    if checkpoint.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(
-            f"{path} has checkpoint format {checkpoint.get('format')}; this {script} reads format {CHECKPOINT_FORMAT}"
-        )
-    unknown = sorted(set(checkpoint["args"]) - {f.name for f in fields(Args)})
-    if unknown:
-        raise ValueError(f"{path} has arguments this version of {script} does not know: {', '.join(unknown)}")
-    return checkpoint
+    run_utils.save_atomically(state, path)
 
 
 if __name__ == "__main__":
     args = tyro.cli(Args)
-    cli_args = args
     try:
         check_args(args)
-        checkpoint = load_checkpoint(args.resume or args.eval_checkpoint) if (args.resume or args.eval_checkpoint) else None
-        if checkpoint is not None:  # the checkpoint's own arguments, so the networks match
-            args = replace(
-                Args(**checkpoint["args"]),
-                resume=cli_args.resume,
-                eval_checkpoint=cli_args.eval_checkpoint,
-                threads=cli_args.threads,
-                compile=cli_args.compile,
-            )  # this machine's, not the run's
-            if args.eval_checkpoint:
-                args = replace(
-                    args, eval_episodes=cli_args.eval_episodes, capture_video=cli_args.capture_video, cuda=cli_args.cuda
-                )
+        checkpoint = None
+        if args.resume or args.eval_checkpoint:  # the checkpoint's own arguments, so the networks match
+            checkpoint = run_utils.load_checkpoint(args.resume or args.eval_checkpoint, SCRIPT, CHECKPOINT_FORMAT, Args)
+            args = run_utils.resumed_args(
+                args,
+                checkpoint,
+                machine=("resume", "eval_checkpoint", "threads", "compile"),
+                evaluation=("eval_episodes", "capture_video", "cuda"),
+            )
         obs_dim, act_dim = check_env(args.env_id)
     except ValueError as e:
-        raise SystemExit(f"{os.path.basename(__file__)}: error: {e}")
+        raise SystemExit(f"{SCRIPT}: error: {e}")
     run_name = checkpoint["run_name"] if args.resume else f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
     batch_size = args.num_envs * args.num_steps
     num_iterations = args.total_timesteps // batch_size
@@ -876,15 +766,7 @@ if __name__ == "__main__":
     torch.backends.cudnn.deterministic = args.torch_deterministic
 
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
-    # as many threads as this process has CPUs: torch's default counts the machine's, which oversubscribes a shared node
-    torch.set_num_threads(args.threads or cpu_threads())
-    # flush denormal floats (below 1.2e-38) to zero: the tiny activations and gradients of a collapsed backbone make
-    # CPU kernels several times slower (bench/denormal.py), and no value above that range changes
-    torch.set_flush_denormal(True)
-    print(
-        f"torch threads: {torch.get_num_threads()}"
-        + ("" if args.threads else " (OMP_NUM_THREADS, else the CPUs this process may use; --threads sets it)")
-    )
+    run_utils.set_up_process(args.threads)  # line-buffered output, this process's CPUs as torch threads, no denormals
 
     # env setup
     envs = gym.vector.SyncVectorEnv(
@@ -970,9 +852,11 @@ if __name__ == "__main__":
         start_iteration = checkpoint["global_step"] // batch_size
         print(f"resumed {run_name} at step {checkpoint['global_step']}")
 
-    start_time = time.time()
-    last_progress, last_return, last_checkpoint = start_time, float("nan"), args.resume
-    stop_requested = stop_requests()
+    # a non-finite value stops the run, SIGTERM after the iteration it is in (rollout and update)
+    guard = run_utils.RunGuard(SCRIPT, last_checkpoint=args.resume)
+    log_window = run_utils.LogWindow(1, guard)  # written at each iteration's end: the means over its minibatch updates
+    progress = run_utils.Progress(start_iteration * batch_size, args.total_timesteps)
+    last_return = float("nan")
 
     # TRY NOT TO MODIFY: start the game
     obs, _ = envs.reset(seed=args.seed + start_iteration)  # a resumed run does not replay the first episodes
@@ -994,9 +878,9 @@ if __name__ == "__main__":
 
             # TRY NOT TO MODIFY: execute the game and log data (the env gets the action clipped to its bounds).
             next_obs, rewards, terminations, truncations, infos = envs.step(actions.clip(action_low, action_high))
-            bad = nonfinite_env_output(actions, next_obs, rewards, infos)
+            bad = run_utils.nonfinite_env_output(actions, next_obs, rewards, infos)
             if bad:  # the raw env output, before normalisation and the rollout storage
-                stop_run(global_step, bad, last_checkpoint)
+                guard.stop(global_step, bad)
 
             # TRY NOT TO MODIFY: record rewards for plotting purposes
             if "final_info" in infos:
@@ -1018,7 +902,6 @@ if __name__ == "__main__":
         update_clock = time.time()
         b_steps, b_env = rb.chunk_starts(args.num_steps)  # minibatches of whole chunks
         b_inds = np.arange(len(b_steps))
-        stats_sum, n_updates = {}, 0
         for epoch in range(args.update_epochs):
             rb.rng.shuffle(b_inds)
             for mb_inds in np.array_split(b_inds, args.num_minibatches):
@@ -1027,13 +910,11 @@ if __name__ == "__main__":
                 if args.compile:
                     torch.compiler.cudagraph_mark_step_begin()  # the last update's (CUDA graph) outputs are consumed
                 stats = update_step(agent, optimizer, rb.gather(b_steps[mb_inds], b_env[mb_inds]), args)
-                for k, v in stats.items():  # averaged over the updates of the iteration
-                    stats_sum[k] = stats_sum.get(k, 0.0) + v
-                n_updates += 1
+                log_window.add(stats, 0.0, 0)  # each averaged over the iteration's updates; their time is added below
 
-            if args.target_kl is not None and n_updates and stats["losses/approx_kl"] > args.target_kl:
+            if args.target_kl is not None and log_window.updates and stats["losses/approx_kl"] > args.target_kl:
                 break
-        update_seconds = time.time() - update_clock
+        log_window.add({}, time.time() - update_clock, batch_size)  # charts/update_time: the update's seconds per env step
 
         slots = rb.rollout_steps(args.num_steps)[1]
         y_pred, y_true = rb.values[slots].ravel(), rb.returns[slots].ravel()
@@ -1042,25 +923,11 @@ if __name__ == "__main__":
 
         # log the iteration: learning rate, losses and gradient norms averaged over its updates, speed
         writer.add_scalar("charts/learning_rate", optimizer.param_groups[0]["lr"], global_step)
-        logged = {k: (v / n_updates).item() for k, v in stats_sum.items()}  # the iteration's one host sync
-        for k, v in logged.items():
-            writer.add_scalar(k, v, global_step)
         writer.add_scalar("losses/explained_variance", explained_var, global_step)
-        bad = [f"{k} = {v}" for k, v in logged.items() if not np.isfinite(v)]
-        if bad:
-            stop_run(global_step, ", ".join(bad), last_checkpoint)
-        sps = int((iteration + 1 - start_iteration) * batch_size / (time.time() - start_time))
-        writer.add_scalar("charts/SPS", sps, global_step)
-        writer.add_scalar("charts/update_time", update_seconds / batch_size, global_step)
+        log_window.write_if_full(writer, global_step, int(progress.sps(global_step)))  # the iteration's one host sync
 
-        if time.time() - last_progress > PROGRESS_SECONDS or iteration == num_iterations - 1:
-            last_progress = time.time()
-            sps = (iteration + 1 - start_iteration) * batch_size / (time.time() - start_time)
-            eta = (num_iterations - iteration - 1) * batch_size / max(sps, 1e-9)
-            print(
-                f"step {global_step}/{args.total_timesteps} | SPS {sps:.0f} | ETA {eta / 60:.1f} min | last return "
-                f"{last_return:.1f}"
-            )
+        if progress.due() or iteration == num_iterations - 1:
+            progress.print(global_step, f"last return {last_return:.1f}")
 
         # global_step moves batch_size at a time: the iteration that reaches or passes a multiple evaluates
         if (args.eval_freq > 0 and global_step % args.eval_freq < batch_size) or iteration == num_iterations - 1:
@@ -1071,14 +938,12 @@ if __name__ == "__main__":
                 writer.add_scalar(f"eval/early_reward_{k:02d}", r, global_step)
             print(f"eval at step {global_step}: eval/episodic_return {returns.mean():.2f} +- {returns.std():.2f}")
 
-        if args.save_model and (global_step % args.checkpoint_freq < batch_size or stop_requested):
-            bad = nonfinite(list(agent.named_parameters()))
-            if bad:  # the weights went non-finite since the last iteration's log: keep the last good checkpoint
-                stop_run(global_step, "weights " + ", ".join(bad[:4]), last_checkpoint)
+        if args.save_model and (global_step % args.checkpoint_freq < batch_size or guard.stop_requested):
+            guard.check_weights(global_step, agent)  # non-finite weights: keep the last good checkpoint
             writer.flush()  # the log holds every step up to the checkpoint: a kill after it loses none of them
-            last_checkpoint = f"runs/{run_name}/checkpoint.pt"
+            guard.last_checkpoint = f"runs/{run_name}/checkpoint.pt"
             save_checkpoint(
-                last_checkpoint,
+                guard.last_checkpoint,
                 agent=agent,
                 optimizer=optimizer,
                 normalizer=normalizer,
@@ -1087,14 +952,12 @@ if __name__ == "__main__":
                 run_name=run_name,
                 global_step=global_step,
             )
-        if stop_requested:  # SIGTERM: the iteration is whole, and checkpointed with --save-model
+        if guard.stop_requested:  # SIGTERM: the iteration is whole, and checkpointed with --save-model
             writer.close()
-            exit_on_request(f"step {global_step}", last_checkpoint)
+            guard.exit_on_request(f"step {global_step}")
 
     if args.save_model:
-        bad = nonfinite(list(agent.named_parameters()))
-        if bad:
-            stop_run(num_iterations * batch_size, "weights " + ", ".join(bad[:4]), last_checkpoint)
+        guard.check_weights(num_iterations * batch_size, agent)
         model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
         save_checkpoint(
             model_path,

@@ -66,10 +66,9 @@ import copy
 import math
 import os
 import random
-import signal
 import sys
 import time
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass
 from typing import Literal, NamedTuple, Optional
 
 import gymnasium as gym
@@ -84,9 +83,10 @@ from torch.utils.tensorboard import SummaryWriter
 # pomdp_wrappers.py lives in the repo root, one level above baselines/
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import pomdp_wrappers  # noqa: F401  (registers the MuJoCo-POMDP ids, e.g. HalfCheetah-P-v4)
+import run_utils
 
-PROGRESS_SECONDS = 30.0
-"""how often the progress line is printed"""
+SCRIPT = os.path.basename(__file__)
+"""this script's name: checkpoints record it, and --resume refuses another script's"""
 CHECKPOINT_FORMAT = 1
 """the layout of this script's checkpoints: --resume and --eval-checkpoint refuse any other"""
 
@@ -383,42 +383,6 @@ def check_env(env_id, control_mode=None):
     return int(np.prod(obs_space.shape)), int(np.prod(act_space.shape))
 
 
-def check_memory(needed, buffer_size, num_envs):
-    """Stop before any work if the replay buffer cannot fit: numpy allocates it lazily, so it would fail hours in."""
-    available = None
-    try:
-        with open("/proc/meminfo") as f:
-            available = next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
-        with open("/sys/fs/cgroup/memory.max") as f:  # a container's or SLURM job's limit, where one is set
-            limit = f.read().strip()
-        with open("/sys/fs/cgroup/memory.current") as f:
-            available = available if limit == "max" else min(available, int(limit) - int(f.read()))
-    except (OSError, ValueError, StopIteration):
-        pass
-    if available is not None and needed > available:
-        fits = max(num_envs, int(buffer_size * available / needed) // num_envs * num_envs)
-        raise ValueError(
-            f"--buffer-size {buffer_size} needs {needed / 2**30:.2f} GiB of replay buffer but "
-            f"{available / 2**30:.2f} GiB are available: use --buffer-size {fits} or less"
-        )
-
-
-def cpu_threads():
-    """torch's threads without --threads: OMP_NUM_THREADS where it is set, else the CPUs this process may use (its affinity
-    mask, as SLURM's cpusets set it, capped by a cgroup v2 CPU quota), not the machine's count."""
-    if os.environ.get("OMP_NUM_THREADS", "").isdigit() and int(os.environ["OMP_NUM_THREADS"]) > 0:
-        return int(os.environ["OMP_NUM_THREADS"])
-    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    try:
-        with open("/sys/fs/cgroup/cpu.max") as f:
-            quota, period = f.read().split()
-        if quota != "max":
-            n = min(n, max(1, int(quota) // int(period)))
-    except (OSError, ValueError):
-        pass
-    return n
-
-
 class Window(NamedTuple):
     """Context windows, one per row: for each of the M steps n, o_n, a_{n-1} and r_n, the reward that came with o_n
     (docs/DESIGN.md's notation)."""
@@ -532,6 +496,16 @@ class ActorCritic(nn.Module):
     def critic_features(self, window, read_step):
         h = self.critic_backbone(window, read_step)
         return h.detach() if self.sharing == "frozen" else h  # frozen: critic gradients stop here
+
+    def actor_loss_features(self, window, read_step):
+        """(h for pi, h for Q) in the actor loss, wired by --sharing: separate reads the critic's own backbone without
+        gradient (the actor loss does not train it); frozen reads the actor's h detached, so the actor loss reaches the
+        backbone through pi(h) only; shared reads the actor's h, so it reaches it through Q(h, pi(h)) too."""
+        h_actor = self.actor_backbone(window, read_step)
+        if self.sharing == "separate":
+            with torch.no_grad():
+                return h_actor, self.critic_backbone(window, read_step)
+        return h_actor, h_actor.detach() if self.sharing == "frozen" else h_actor
 
     def actor_parameters(self):
         return list(self.actor_backbone.parameters()) + list(self.actor.parameters())
@@ -769,12 +743,6 @@ class SequenceReplayBuffer:
         self.rng.bit_generator.state = state["rng"]
 
 
-def grad_norm(parameters):
-    """The global L2 norm of the gradients, as one foreach norm on the device (no host sync)."""
-    grads = [p.grad for p in parameters if p.grad is not None]
-    return torch.nn.utils.get_total_norm(grads) if grads else torch.zeros(())
-
-
 @torch.no_grad()
 def update_targets(agent_params, target_params, tau):
     """Polyak averaging of every target parameter (backbones included) in one foreach lerp: t += tau * (p - t)."""
@@ -805,8 +773,8 @@ def update_critic(agent, target, q_optimizer, batch, args, alpha):
     agent.zero_grad(set_to_none=True)
     qf_loss.backward()
     stats = {
-        "grad_norm/critic_backbone": grad_norm(agent.critic_backbone.parameters()),
-        "grad_norm/critic": grad_norm(list(agent.qf1.parameters()) + list(agent.qf2.parameters())),
+        "grad_norm/critic_backbone": run_utils.grad_norm(agent.critic_backbone.parameters()),
+        "grad_norm/critic": run_utils.grad_norm(list(agent.qf1.parameters()) + list(agent.qf2.parameters())),
     }
     q_optimizer.step()
     qf1_values = (qf1_a_values * batch.loss_mask).sum() / denom
@@ -826,20 +794,15 @@ def update_critic(agent, target, q_optimizer, batch, args, alpha):
 def update_actor(agent, actor_optimizer, batch, alpha):
     """One policy step: minimise alpha log pi - min(Q1, Q2)(h, pi(h)); returns what is logged (RQ2: the actor's gradient norms)
     and the log-probabilities of its sampled actions, for the alpha step."""
-    h_actor = agent.actor_backbone(batch.window, batch.read_step)
-    if agent.sharing == "separate":
-        with torch.no_grad():  # the critic's backbone gets no update from the actor loss
-            h_critic = agent.critic_backbone(batch.window, batch.read_step)
-    else:
-        h_critic = h_actor.detach() if agent.sharing == "frozen" else h_actor
+    h_actor, h_critic = agent.actor_loss_features(batch.window, batch.read_step)  # by --sharing (RQ2)
     pi, log_pi, _ = agent.actor.get_action(h_actor)
     min_qf_pi = torch.min(agent.qf1(h_critic, pi), agent.qf2(h_critic, pi))
     actor_loss = ((alpha * log_pi - min_qf_pi) * batch.loss_mask).sum() / batch.loss_mask.sum().clamp(min=1.0)
     agent.zero_grad(set_to_none=True)
     actor_loss.backward()
     stats = {
-        "grad_norm/actor_backbone": grad_norm(agent.actor_backbone.parameters()),
-        "grad_norm/actor": grad_norm(agent.actor.parameters()),
+        "grad_norm/actor_backbone": run_utils.grad_norm(agent.actor_backbone.parameters()),
+        "grad_norm/actor": run_utils.grad_norm(agent.actor.parameters()),
     }
     actor_optimizer.step()
     stats["losses/actor_loss"] = actor_loss
@@ -928,64 +891,13 @@ def evaluate(agent, envs, args, device, seed):
     )
 
 
-def nonfinite(named_values):
-    """The names of the non-finite entries of (name, tensor or float) pairs: a NaN or inf anywhere in a tensor makes its norm
-    non-finite, so one foreach norm and one host sync check them all."""
-    names, values = zip(*named_values)
-    tensors = [torch.as_tensor(v, dtype=torch.float32).reshape(-1) for v in values]
-    finite = torch.stack(torch._foreach_norm(tensors)).isfinite().tolist()
-    return [name for name, ok in zip(names, finite) if not ok]
-
-
-def nonfinite_env_output(actions, next_obs, rewards, infos):
-    """ "env E's FIELD" for the first non-finite action taken, or observation, reward or final observation returned, of
-    a vector-env step (a policy with non-finite weights shows first in its actions)."""
-    final_obs = infos.get("final_obs")
-    fields_ = [("action", actions), ("observation", next_obs), ("reward", rewards)]
-    if final_obs is not None:
-        fields_.append(("final observation", [np.zeros(1) if o is None else np.asarray(o) for o in final_obs]))
-    for field, values in fields_:
-        for env, value in enumerate(values):
-            if not np.isfinite(value).all():
-                return f"env {env}'s {field} {np.asarray(value).reshape(-1)[:8].tolist()}"
-    return None
-
-
-def stop_run(global_step, what, last_checkpoint):
-    """End the run at the first non-finite value, in one line that names it (exit status 1: sweeps list it as failed)."""
-    raise SystemExit(
-        f"{os.path.basename(__file__)}: error: step {global_step}: non-finite {what}; stopped without "
-        f"writing a checkpoint; the last good one: {last_checkpoint or 'none (no checkpoint was written)'}"
-    )
-
-
-def stop_requests():
-    """SIGTERM (a job's time limit, a SLURM preemption, `kill PID`) asks the run to stop: the returned list gets the
-    signal, and the loop ends the step it is in (never stopping in mid-update), checkpoints it with --save-model, and
-    exits."""
-    received = []
-    signal.signal(signal.SIGTERM, lambda signum, frame: received.append(signum))
-    return received
-
-
-def exit_on_request(where, last_checkpoint):
-    """The end of a run that SIGTERM stopped: one line that names the checkpoint to --resume from, and exit status 143
-    (a shell's status for a process that SIGTERM ended: sweeps count the run as not finished and continue it)."""
-    print(
-        f"{os.path.basename(__file__)}: stopped by SIGTERM at {where}: "
-        + (f"continue with --resume {last_checkpoint}" if last_checkpoint else "no checkpoint (no --save-model)"),
-        file=sys.stderr,
-    )
-    raise SystemExit(128 + signal.SIGTERM)
-
-
 def save_checkpoint(
     path, *, agent, target, actor_optimizer, q_optimizer, log_alpha, a_optimizer, args, run_name, global_step, rb=None
 ):
-    """Write atomically: into a temporary file in the same folder, flushed and fsynced, then renamed over path, so the previous
-    checkpoint stays whole until the new one is complete (a kill or a full disk mid-write loses nothing)."""
+    """Everything --resume needs to continue the run, written atomically (the previous checkpoint stays whole until the
+    new one is complete)."""
     state = {
-        "script": os.path.basename(__file__),
+        "script": SCRIPT,
         "format": CHECKPOINT_FORMAT,
         "args": asdict(args),
         "run_name": run_name,
@@ -999,65 +911,23 @@ def save_checkpoint(
         "torch_rng": torch.get_rng_state(),
         "buffer": rb.state_dict() if rb is not None else None,
     }
-    tmp = f"{path}.tmp{os.getpid()}"
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(state, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
-def load_checkpoint(path):
-    """A checkpoint this script wrote, in this format; any other file is a ValueError that says what it is."""
-    script = os.path.basename(__file__)
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # a truncated file, or not a torch file at all
-        raise ValueError(
-            f"{path} is not a readable checkpoint ({type(e).__name__}): truncated, or another kind of file"
-        ) from None
-    if not isinstance(checkpoint, dict) or "script" not in checkpoint or "args" not in checkpoint:
-        raise ValueError(f"{path} is not a checkpoint of this project's agents (it records no script)")
-    if checkpoint["script"] != script:
-        raise ValueError(f"{path} was written by {checkpoint['script']}, not {script}: load it with {checkpoint['script']}")
-    if checkpoint.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(
-            f"{path} has checkpoint format {checkpoint.get('format')}; this {script} reads format {CHECKPOINT_FORMAT}"
-        )
-    unknown = sorted(set(checkpoint["args"]) - {f.name for f in fields(Args)})
-    if unknown:
-        raise ValueError(f"{path} has arguments this version of {script} does not know: {', '.join(unknown)}")
-    return checkpoint
+    run_utils.save_atomically(state, path)
 
 
 if __name__ == "__main__":
     args = tyro.cli(Args)
-    cli_args = args
     try:
         check_args(args)
-        checkpoint = load_checkpoint(args.resume or args.eval_checkpoint) if (args.resume or args.eval_checkpoint) else None
-        if checkpoint is not None:  # the checkpoint's own arguments, so the networks match
-            args = replace(
-                Args(**checkpoint["args"]),
-                resume=cli_args.resume,
-                eval_checkpoint=cli_args.eval_checkpoint,
-                threads=cli_args.threads,
-                compile=cli_args.compile,
-            )  # this machine's, not the run's
-            if args.eval_checkpoint:
+        checkpoint = None
+        if args.resume or args.eval_checkpoint:  # the checkpoint's own arguments, so the networks match
+            checkpoint = run_utils.load_checkpoint(args.resume or args.eval_checkpoint, SCRIPT, CHECKPOINT_FORMAT, Args)
+            args = run_utils.resumed_args(
+                args,
+                checkpoint,
+                machine=("resume", "eval_checkpoint", "threads", "compile"),
                 # evaluate where this command runs: its episodes, envs, simulator, video and device
-                args = replace(
-                    args,
-                    eval_episodes=cli_args.eval_episodes,
-                    num_eval_envs=cli_args.num_eval_envs,
-                    sim_backend=cli_args.sim_backend,
-                    capture_video=cli_args.capture_video,
-                    cuda=cli_args.cuda,
-                )
+                evaluation=("eval_episodes", "num_eval_envs", "sim_backend", "capture_video", "cuda"),
+            )
         obs_dim, act_dim = check_env(args.env_id, args.control_mode)
         if not args.eval_checkpoint:  # the whole replay buffer must fit before any work (numpy allocates lazily)
             one_step = SequenceReplayBuffer(
@@ -1070,9 +940,9 @@ if __name__ == "__main__":
                 masking=args.masking,
                 device="cpu",
             ).nbytes()  # a slot of every env
-            check_memory(one_step * (args.buffer_size // args.num_envs), args.buffer_size, args.num_envs)
+            run_utils.check_memory(one_step * (args.buffer_size // args.num_envs), args.buffer_size, args.num_envs)
     except ValueError as e:
-        raise SystemExit(f"{os.path.basename(__file__)}: error: {e}")
+        raise SystemExit(f"{SCRIPT}: error: {e}")
     run_name = checkpoint["run_name"] if args.resume else f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
 
     # TRY NOT TO MODIFY: seeding
@@ -1082,15 +952,7 @@ if __name__ == "__main__":
     torch.backends.cudnn.deterministic = args.torch_deterministic
 
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
-    # as many threads as this process has CPUs: torch's default counts the machine's, which oversubscribes a shared node
-    torch.set_num_threads(args.threads or cpu_threads())
-    # flush denormal floats (below 1.2e-38) to zero: the tiny activations and gradients of a collapsed backbone make
-    # CPU kernels several times slower (bench/denormal.py), and no value above that range changes
-    torch.set_flush_denormal(True)
-    print(
-        f"torch threads: {torch.get_num_threads()}"
-        + ("" if args.threads else " (OMP_NUM_THREADS, else the CPUs this process may use; --threads sets it)")
-    )
+    run_utils.set_up_process(args.threads)  # line-buffered output, this process's CPUs as torch threads, no denormals
 
     # env setup
     envs = make_envs(args, args.num_envs, args.seed, args.capture_video and not args.eval_checkpoint, run_name)
@@ -1186,11 +1048,11 @@ if __name__ == "__main__":
         )
     print(f"replay buffer: {rb.bytes_per_transition():.0f} bytes per stored transition (each observation stored once)")
 
-    start_time = time.time()
-    last_progress, last_return, last_checkpoint = start_time, float("nan"), args.resume
-    stats_sum, stats_count, n_updates, update_seconds, update_steps = {}, {}, 0, 0.0, 0
+    guard = run_utils.RunGuard(SCRIPT, last_checkpoint=args.resume)  # a non-finite value stops the run, SIGTERM after its step
+    progress = run_utils.Progress(start_iteration * args.num_envs, args.total_timesteps)
+    last_return = float("nan")
+    log_window = run_utils.LogWindow(args.log_freq, guard)
     global_update, update_credit = 0, 0.0
-    stop_requested = stop_requests()
 
     # TRY NOT TO MODIFY: start the game
     obs, _ = envs.reset(seed=args.seed + start_iteration)  # a resumed run does not replay the first episodes
@@ -1207,9 +1069,9 @@ if __name__ == "__main__":
 
         # TRY NOT TO MODIFY: execute the game and log data.
         next_obs, rewards, terminations, truncations, infos = envs.step(actions)
-        bad = nonfinite_env_output(actions, next_obs, rewards, infos)
+        bad = run_utils.nonfinite_env_output(actions, next_obs, rewards, infos)
         if bad:  # before it reaches the replay buffer
-            stop_run(global_step, bad, last_checkpoint)
+            guard.stop(global_step, bad)
 
         # TRY NOT TO MODIFY: record rewards for plotting purposes
         if "final_info" in infos:
@@ -1227,13 +1089,14 @@ if __name__ == "__main__":
         if global_step > update_after:
             update_clock = time.time()
             update_credit += args.num_envs * args.utd
-            for _ in range(int(update_credit)):
+            logged, n_updates = [], int(update_credit)  # what each update returns, in order
+            for _ in range(n_updates):
                 update_credit -= 1
                 data = rb.sample(args.batch_size)
                 if args.compile:
                     torch.compiler.cudagraph_mark_step_begin()  # the last update's (CUDA graph) outputs are consumed
                 alpha = log_alpha.detach().exp()  # the entropy coefficient, as the last alpha step left it
-                logged = [critic_step(agent, target, q_optimizer, data, args, alpha)]
+                logged.append(critic_step(agent, target, q_optimizer, data, args, alpha))
                 if global_update % args.policy_frequency == 0:  # delayed, then made up for by as many steps
                     logged += update_policy(
                         agent, actor_optimizer, log_alpha, a_optimizer, data, args, target_entropy, actor_step=actor_step
@@ -1242,34 +1105,17 @@ if __name__ == "__main__":
                     # update the target networks (backbones included)
                     update_targets(agent_params, target_params, args.tau)
                 logged.append({"losses/alpha": log_alpha.detach().exp()[0]})  # as this update's alpha steps left it
-                for k, v in (item for stats in logged for item in stats.items()):  # averaged over the updates that logged it
-                    stats_sum[k] = stats_sum.get(k, 0.0) + v
-                    stats_count[k] = stats_count.get(k, 0) + 1
-                n_updates += 1
                 global_update += 1
-            update_seconds += time.time() - update_clock
-            update_steps += args.num_envs
+            # each averaged over the log window's updates and policy steps that logged it (--utd: several updates per env
+            # step can fill the window)
+            log_window.add(logged, time.time() - update_clock, args.num_envs, updates=n_updates)
+            log_window.write_if_full(writer, global_step, int(progress.sps(global_step)))
 
-            if n_updates >= args.log_freq:  # --utd: several updates per env step can pass it
-                logged = {k: (v / stats_count[k]).item() for k, v in stats_sum.items()}  # the window's one host sync
-                for k, v in logged.items():
-                    writer.add_scalar(k, v, global_step)
-                bad = [f"{k} = {v}" for k, v in logged.items() if not np.isfinite(v)]
-                if bad:
-                    stop_run(global_step, ", ".join(bad), last_checkpoint)
-                sps = int((iteration + 1 - start_iteration) * args.num_envs / (time.time() - start_time))
-                writer.add_scalar("charts/SPS", sps, global_step)
-                writer.add_scalar("charts/update_time", update_seconds / update_steps, global_step)
-                stats_sum, stats_count, n_updates, update_seconds, update_steps = {}, {}, 0, 0.0, 0
-
-        if time.time() - last_progress > PROGRESS_SECONDS or iteration == num_iterations - 1:
-            last_progress = time.time()
-            sps = (iteration + 1 - start_iteration) * args.num_envs / (time.time() - start_time)
-            eta = (num_iterations - iteration - 1) * args.num_envs / max(sps, 1e-9)
-            print(
-                f"step {global_step}/{args.total_timesteps} | SPS {sps:.0f} | ETA {eta / 60:.1f} min | last return "
-                f"{last_return:.1f} | replay buffer {rb.nbytes() * min(1.0, rb.t / rb.capacity) / 2**30:.2f} of "
-                f"{rb.nbytes() / 2**30:.2f} GiB"
+        if progress.due() or iteration == num_iterations - 1:
+            progress.print(
+                global_step,
+                f"last return {last_return:.1f} | replay buffer {rb.nbytes() * min(1.0, rb.t / rb.capacity) / 2**30:.2f} "
+                f"of {rb.nbytes() / 2**30:.2f} GiB",
             )
 
         # global_step moves num_envs at a time: the step that reaches or passes a multiple evaluates
@@ -1284,14 +1130,12 @@ if __name__ == "__main__":
                 writer.add_scalar("eval/success_at_end", np.nanmean(success[:, 1]), global_step)
             print(f"eval at step {global_step}: eval/episodic_return {returns.mean():.2f} +- {returns.std():.2f}")
 
-        if args.save_model and (global_step % args.checkpoint_freq < args.num_envs or stop_requested):
-            bad = nonfinite(list(agent.named_parameters()) + list(target.named_parameters()))
-            if bad:  # the weights went non-finite since the last log window: keep the last good checkpoint
-                stop_run(global_step, "weights " + ", ".join(bad[:4]), last_checkpoint)
+        if args.save_model and (global_step % args.checkpoint_freq < args.num_envs or guard.stop_requested):
+            guard.check_weights(global_step, agent, target)  # non-finite weights: keep the last good checkpoint
             writer.flush()  # the log holds every step up to the checkpoint: a kill after it loses none of them
-            last_checkpoint = f"runs/{run_name}/checkpoint.pt"
+            guard.last_checkpoint = f"runs/{run_name}/checkpoint.pt"
             save_checkpoint(
-                last_checkpoint,
+                guard.last_checkpoint,
                 agent=agent,
                 target=target,
                 actor_optimizer=actor_optimizer,
@@ -1303,14 +1147,12 @@ if __name__ == "__main__":
                 global_step=global_step,
                 rb=rb if args.save_buffer else None,
             )
-        if stop_requested:  # SIGTERM: the step is whole, and checkpointed with --save-model
+        if guard.stop_requested:  # SIGTERM: the step is whole, and checkpointed with --save-model
             writer.close()
-            exit_on_request(f"step {global_step}", last_checkpoint)
+            guard.exit_on_request(f"step {global_step}")
 
     if args.save_model:
-        bad = nonfinite(list(agent.named_parameters()) + list(target.named_parameters()))
-        if bad:
-            stop_run(num_iterations * args.num_envs, "weights " + ", ".join(bad[:4]), last_checkpoint)
+        guard.check_weights(num_iterations * args.num_envs, agent, target)
         model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
         save_checkpoint(
             model_path,

@@ -32,6 +32,7 @@ import torch.nn.functional as F
 from benchlib import BENCH, REPO, provenance, write_report
 
 sys.path.insert(0, REPO)
+import run_utils  # noqa: E402
 import td3_gpt  # noqa: E402
 
 TINY = torch.finfo(torch.float32).tiny  # 1.1755e-38: the smallest normal float32
@@ -39,7 +40,7 @@ TINY = torch.finfo(torch.float32).tiny  # 1.1755e-38: the smallest normal float3
 
 def load(path):
     """The checkpoint's agent, target, optimizers, buffer and args, as td3_gpt.py restores them."""
-    ckpt = td3_gpt.load_checkpoint(path)
+    ckpt = run_utils.load_checkpoint(path, "td3_gpt.py", td3_gpt.CHECKPOINT_FORMAT, td3_gpt.Args)
     if ckpt["buffer"] is None:
         raise SystemExit(f"{path}: no replay buffer in it (the run had no --save-buffer): nothing to sample")
     args = td3_gpt.Args(**ckpt["args"])

@@ -44,6 +44,7 @@ import cleanrl_td3  # noqa: E402
 import td3_mlp  # noqa: E402
 from update_time import FakeVecEnv, filled_buffer  # noqa: E402
 
+import run_utils  # noqa: E402
 import td3_gpt  # noqa: E402
 
 OBS, ACT, BATCH = 17, 6, 256
@@ -127,7 +128,7 @@ class TwinQUpdate(TD3Update):
         losses = (((q - next_q) ** 2) * batch.loss_mask).flatten(1).sum(1) / denom
         agent.zero_grad(set_to_none=True)
         losses.sum().backward()
-        stats = [td3_mlp.grad_norm(agent.critic_backbone.parameters()), td3_mlp.grad_norm(agent.twin.parameters())]
+        stats = [run_utils.grad_norm(agent.critic_backbone.parameters()), run_utils.grad_norm(agent.twin.parameters())]
         self.q_opt.step()
         stats += [((q * batch.loss_mask).flatten(1).sum(1) / denom).detach(), losses.detach()]
         if i % args.policy_frequency == 0:
@@ -135,7 +136,7 @@ class TwinQUpdate(TD3Update):
             actor_loss = -(agent.twin(h, agent.actor(h), heads=1)[0] * batch.loss_mask).sum() / denom
             agent.zero_grad(set_to_none=True)
             actor_loss.backward()
-            stats += [td3_mlp.grad_norm(agent.actor_backbone.parameters()), td3_mlp.grad_norm(agent.actor.parameters())]
+            stats += [run_utils.grad_norm(agent.actor_backbone.parameters()), run_utils.grad_norm(agent.actor.parameters())]
             self.a_opt.step()
             td3_mlp.update_targets(self.params, self.target_params, args.tau)
         return stats

@@ -811,7 +811,6 @@ ARGS_ADDED = [
 ]
 SHARED = {
     "td3": [
-        "PROGRESS_SECONDS",
         "make_env",
         "check_env",
         "Window",
@@ -819,22 +818,12 @@ SHARED = {
         "QNetwork",
         "SequenceBatch",
         "SequenceReplayBuffer",
-        "cpu_threads",
-        "grad_norm",
         "update_targets",
         "update_critic",
         "update_actor",
-        "check_memory",
-        "nonfinite",
-        "nonfinite_env_output",
-        "stop_run",
-        "stop_requests",
-        "exit_on_request",
         "save_checkpoint",
-        "load_checkpoint",
     ],
     "ppo": [
-        "PROGRESS_SECONDS",
         "make_env",
         "check_env",
         "Window",
@@ -844,16 +833,8 @@ SHARED = {
         "RunningMeanStd",
         "Normalizer",
         "compute_advantages",
-        "cpu_threads",
-        "grad_norm",
         "update",
-        "nonfinite",
-        "nonfinite_env_output",
-        "stop_run",
-        "stop_requests",
-        "exit_on_request",
         "save_checkpoint",
-        "load_checkpoint",
     ],
 }
 
@@ -872,7 +853,7 @@ def test_shared_code_is_the_gpt_siblings(algo):
     agent = "ActorCritic" if algo == "td3" else "Agent"
     # no definition is left out of the comparison: the GPT sibling's are the shared ones, the GPT's and the rest
     assert top_level_names(gpt) - {"Attention", "Block", "GPT"} == top_level_names(gtrxl) - set(NETWORK)
-    assert top_level_names(gpt) - {"Attention", "Block", "GPT"} == set(SHARED[algo]) - {"PROGRESS_SECONDS"} | {
+    assert top_level_names(gpt) - {"Attention", "Block", "GPT"} == set(SHARED[algo]) | {
         agent,
         "Args",
         "check_args",

@@ -10,6 +10,7 @@ import ast
 import copy
 import functools
 import importlib.util
+import inspect
 import math
 import os
 import re
@@ -159,17 +160,8 @@ SHARED = {
         "Window",
         "SequenceBatch",
         "SequenceReplayBuffer",
-        "grad_norm",
-        "cpu_threads",
         "update_targets",
-        "check_memory",
-        "nonfinite",
-        "nonfinite_env_output",
-        "stop_run",
-        "stop_requests",
-        "exit_on_request",
         "save_checkpoint",
-        "load_checkpoint",
     ],
     ("sac_mlp", "sac_gpt"): [
         "is_maniskill",
@@ -179,18 +171,9 @@ SHARED = {
         "Window",
         "SequenceBatch",
         "SequenceReplayBuffer",
-        "cpu_threads",
-        "grad_norm",
         "update_targets",
         "update_alpha",
-        "check_memory",
-        "nonfinite",
-        "nonfinite_env_output",
-        "stop_run",
-        "stop_requests",
-        "exit_on_request",
         "save_checkpoint",
-        "load_checkpoint",
     ],
     ("ppo_mlp", "ppo_gpt"): [
         "make_env",
@@ -202,15 +185,7 @@ SHARED = {
         "RunningMeanStd",
         "Normalizer",
         "compute_advantages",
-        "cpu_threads",
-        "grad_norm",
-        "nonfinite",
-        "nonfinite_env_output",
-        "stop_run",
-        "stop_requests",
-        "exit_on_request",
         "save_checkpoint",
-        "load_checkpoint",
     ],
 }
 GPT_ONLY_FIELDS = [
@@ -252,6 +227,9 @@ def test_td3_updates_are_td3_gpts_with_the_encoder_in_place_of_sharing():
     mine, theirs = top_level("td3_mlp"), top_level("td3_gpt")
     for name in ("update_critic", "update_actor"):
         assert code_of(mine[name]) == code_of(theirs[name].replace("sharing", "encoder")), name
+    for method in ("critic_features", "actor_loss_features"):  # the sharing routing of ActorCritic
+        ours, gpt = getattr(td3_mlp.ActorCritic, method), getattr(td3_gpt.ActorCritic, method)
+        assert code_of(ours) == code_of(inspect.getsource(gpt).replace("sharing", "encoder")), method
 
 
 def test_ppo_update_is_ppo_gpts_without_the_backbone_norms():

@@ -611,9 +611,13 @@ def test_end_to_end_run(e2e):
         1e-4 * 5 / 10000
     )  # warm-up: (k + 1) / 10000 after k = 4 updates
     assert all(-3300 < v <= 0 for _, v in logged["eval/episodic_return"] + logged["charts/episodic_return"])
-    # checkpoints: loadable with weights_only=True, the network rebuilt strictly from the saved arguments
-    model = load(os.path.join(run_dir, "odt.cleanrl_model"))
-    checkpoint = load(os.path.join(run_dir, "checkpoint.pt"))
+    # checkpoints: loadable as --resume loads them (weights_only=True, run_utils' check of odt.py's script name, format
+    # and arguments), the network rebuilt strictly from the saved arguments
+    model, checkpoint = (
+        odt.run_utils.load_checkpoint(os.path.join(run_dir, name), odt.SCRIPT, odt.CHECKPOINT_FORMAT, odt.Args)
+        for name in ("odt.cleanrl_model", "checkpoint.pt")
+    )
+    assert model["script"] == checkpoint["script"] == "odt.py"
     assert f"model saved to runs/{os.path.basename(run_dir)}/odt.cleanrl_model" in res.stdout
     assert (model["global_step"], checkpoint["global_step"]) == (1000, 600)
     args = odt.Args(**model["args"])

@@ -22,6 +22,7 @@ REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PPO_GPT = os.path.join(REPO_ROOT, "ppo_gpt.py")
 sys.path.insert(0, REPO_ROOT)
 import ppo_gpt  # noqa: E402
+import run_utils  # noqa: E402
 import td3_gpt  # noqa: E402  (only to compare the GPT backbone's code)
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -222,8 +223,7 @@ CONDITIONINGS = [
 
 
 def test_gpt_backbone_is_td3_gpts():
-    shared = ("Window", "Attention", "Block", "GPT", "nonfinite", "nonfinite_env_output", "stop_run", "stop_requests")
-    for name in (*shared, "exit_on_request", "load_checkpoint"):
+    for name in ("Window", "Attention", "Block", "GPT"):
         assert code_of(getattr(ppo_gpt, name)) == code_of(getattr(td3_gpt, name)), name
 
 
@@ -463,7 +463,7 @@ def test_checkpoint_round_trip(tmp_path):
         path, agent=agent, optimizer=optimizer, normalizer=norm, rb=rb, args=args, run_name="run", global_step=1234
     )
 
-    ckpt = ppo_gpt.load_checkpoint(path)  # weights_only=True
+    ckpt = run_utils.load_checkpoint(path, "ppo_gpt.py", ppo_gpt.CHECKPOINT_FORMAT, ppo_gpt.Args)  # weights_only=True
     args2 = ppo_gpt.Args(**ckpt["args"])
     assert args2 == args and ckpt["global_step"] == 1234 and ckpt["run_name"] == "run"
     agent2 = ppo_gpt.Agent(envs, args2)

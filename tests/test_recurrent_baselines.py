@@ -123,8 +123,11 @@ def module_statements(name):
 
 
 def imports(name):
+    """A file's imports, but for `import sys` (a script in baselines/ needs it for its path insert) and dataclasses'
+    replace (td3_gpt.py's --model-size presets, which the recurrent baselines do not have)."""
     lines, tree = parsed(name)
-    return [code_of(source(lines, node)) for node in tree.body if isinstance(node, (ast.Import, ast.ImportFrom))]
+    found = [code_of(source(lines, node)) for node in tree.body if isinstance(node, (ast.Import, ast.ImportFrom))]
+    return [i.replace("dataclass, replace", "dataclass") for i in found if i != "import sys"]
 
 
 def arg_fields(name):
@@ -178,15 +181,7 @@ def test_ppo_gru_shares_ppo_gpts_code():
         "RunningMeanStd",
         "Normalizer",
         "compute_advantages",
-        "cpu_threads",
-        "grad_norm",
-        "nonfinite",
-        "nonfinite_env_output",
-        "stop_run",
-        "stop_requests",
-        "exit_on_request",
         "save_checkpoint",
-        "load_checkpoint",
     ):
         assert code_of(ours[name]) == code_of(theirs[name]), f"{name} of ppo_gru.py differs from ppo_gpt.py's"
     for method in ("record", "add", "end_episodes", "acting_window", "rollout_steps", "state_dict", "load_state_dict"):

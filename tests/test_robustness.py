@@ -19,6 +19,7 @@ import torch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+import run_utils  # noqa: E402
 import td3_gpt  # noqa: E402
 
 SCRIPT = os.path.join(ROOT, "td3_gpt.py")
@@ -60,8 +61,13 @@ def one_error_line(proc):
     return lines[0]
 
 
+def load_checkpoint(path):
+    """td3_gpt.py's checkpoint at path, as --resume loads it"""
+    return run_utils.load_checkpoint(path, "td3_gpt.py", td3_gpt.CHECKPOINT_FORMAT, td3_gpt.Args)
+
+
 def finite_checkpoint(path):
-    checkpoint = td3_gpt.load_checkpoint(path)
+    checkpoint = load_checkpoint(path)
     for key in ("agent", "target"):
         assert all(torch.isfinite(v).all() for v in checkpoint[key].values() if v.is_floating_point()), key
     return checkpoint
@@ -137,17 +143,6 @@ def test_a_nan_observation_from_the_env_stops_the_run_before_the_buffer(tmp_path
     assert "none (no checkpoint was written)" in message
 
 
-def test_nonfinite_names_each_bad_value():
-    named = [("a", torch.ones(3)), ("b", torch.tensor([1.0, float("nan")])), ("c", float("inf")), ("d", 2.0)]
-    assert td3_gpt.nonfinite(named) == ["b", "c"]
-    infos = {"final_obs": np.array([None, np.array([1.0, np.inf])], dtype=object)}
-    ok = (np.zeros((2, 1)), np.zeros((2, 3)), np.zeros(2))
-    assert td3_gpt.nonfinite_env_output(*ok, {}) is None
-    assert td3_gpt.nonfinite_env_output(*ok, infos).startswith("env 1's final observation")
-    assert td3_gpt.nonfinite_env_output(np.array([[0.0], [np.nan]]), *ok[1:], {}).startswith("env 1's action")
-    assert td3_gpt.nonfinite_env_output(*ok[:2], np.array([0.0, np.inf]), {}) == "env 1's reward [inf]"
-
-
 # ------------------------------------------------------------------------------------------- checkpoint writes
 @pytest.fixture(scope="module")
 def checkpoint_file(tmp_path_factory):
@@ -176,7 +171,7 @@ def test_an_interrupted_write_leaves_the_previous_checkpoint_loadable(checkpoint
     path = tmp_path / "checkpoint.pt"
     path.write_bytes(checkpoint_file.read_bytes())
     before = path.read_bytes()
-    state = td3_gpt.load_checkpoint(str(path))
+    state = load_checkpoint(str(path))
     agent = td3_gpt.ActorCritic(gym.vector.SyncVectorEnv([lambda: gym.make("Pendulum-v1")]), td3_gpt.Args(**state["args"]))
     opt = torch.optim.Adam(agent.parameters())
 
@@ -195,7 +190,7 @@ def test_an_interrupted_write_leaves_the_previous_checkpoint_loadable(checkpoint
             run_name="run",
             global_step=999,
         )
-    assert path.read_bytes() == before and td3_gpt.load_checkpoint(str(path))["global_step"] == 300
+    assert path.read_bytes() == before and load_checkpoint(str(path))["global_step"] == 300
     assert os.listdir(tmp_path) == ["checkpoint.pt"]  # no temporary file left behind
     monkeypatch.undo()
     td3_gpt.save_checkpoint(
@@ -208,7 +203,7 @@ def test_an_interrupted_write_leaves_the_previous_checkpoint_loadable(checkpoint
         run_name="run",
         global_step=999,
     )
-    assert td3_gpt.load_checkpoint(str(path))["global_step"] == 999 and os.listdir(tmp_path) == ["checkpoint.pt"]
+    assert load_checkpoint(str(path))["global_step"] == 999 and os.listdir(tmp_path) == ["checkpoint.pt"]
 
 
 def test_files_that_are_not_this_scripts_checkpoints_fail_in_one_line(checkpoint_file, tmp_path):
@@ -356,12 +351,12 @@ def test_a_run_killed_with_sigkill_resumes_at_its_checkpoint_with_the_buffer(tmp
     time.sleep(1.0)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    saved = td3_gpt.load_checkpoint(str(checkpoint))  # whole, whatever the kill interrupted
+    saved = load_checkpoint(str(checkpoint))  # whole, whatever the kill interrupted
     step = saved["global_step"]
     assert 300 <= step < 1500 and saved["buffer"]["t"] == step
     resumed = run(["--resume", str(checkpoint)], tmp_path)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert f"at step {step} (replay buffer restored)" in resumed.stdout
-    final = td3_gpt.load_checkpoint(str(checkpoint))
+    final = load_checkpoint(str(checkpoint))
     assert final["global_step"] == 1500 and final["buffer"]["t"] == 1500
     assert len(list((tmp_path / "runs").iterdir())) == 1  # the same run folder

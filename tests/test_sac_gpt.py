@@ -23,6 +23,7 @@ import torch
 sys.dont_write_bytecode = True  # importing sac_gpt must not write __pycache__ into the repository
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+import run_utils  # noqa: E402
 import sac_gpt  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -281,16 +282,7 @@ def test_backbone_buffer_and_heads_are_td3_gpts_verbatim():
         "QNetwork",
         "SequenceBatch",
         "SequenceReplayBuffer",
-        "cpu_threads",
-        "grad_norm",
         "update_targets",
-        "check_memory",
-        "nonfinite",
-        "nonfinite_env_output",
-        "stop_run",
-        "stop_requests",
-        "exit_on_request",
-        "load_checkpoint",
     ):
         assert sac[name] == td3[name], f"{name} differs from td3_gpt.py's"
 
@@ -407,7 +399,7 @@ def test_checkpoint_round_trip_keeps_alpha_and_its_optimizer(tmp_path):
         rb=rb,
     )
 
-    ckpt = sac_gpt.load_checkpoint(path)  # weights_only=True
+    ckpt = run_utils.load_checkpoint(path, "sac_gpt.py", sac_gpt.CHECKPOINT_FORMAT, sac_gpt.Args)  # weights_only=True
     args2 = sac_gpt.Args(**ckpt["args"])
     assert args2 == args and ckpt["global_step"] == 1234 and ckpt["run_name"] == "run"
     agent2 = sac_gpt.ActorCritic(FakeVecEnv, args2)
@@ -787,11 +779,11 @@ def test_bad_choice_rejected_by_tyro(tmp_path):
 
 
 def main_loop_updates(path):
-    """The main loop's `for _ in range(int(update_credit)):` statement (the --utd updates a vector-env step earned),
+    """The main loop's `for _ in range(n_updates):` statement (the --utd updates a vector-env step earned),
     compiled from the script's source, so that a test runs the loop's own code rather than a copy of it."""
     with open(path) as f:
         tree = ast.parse(f.read())
-    (loop,) = [n for n in ast.walk(tree) if isinstance(n, ast.For) and ast.unparse(n.iter) == "range(int(update_credit))"]
+    (loop,) = [n for n in ast.walk(tree) if isinstance(n, ast.For) and ast.unparse(n.iter) == "range(n_updates)"]
     return compile(ast.Module(body=[loop], type_ignores=[]), path, "exec")
 
 
@@ -925,22 +917,23 @@ def test_the_main_loops_updates_are_plain_sac(policy_frequency, target_network_f
         target_params=list(target.parameters()),
         update_credit=n_updates + 0.5,
         global_update=0,
-        n_updates=0,
-        stats_sum={},
-        stats_count={},
+        n_updates=n_updates,  # int(update_credit)
+        logged=[],
     )
     torch.manual_seed(1)
     exec(main_loop_updates(SAC_GPT), loop)
     torch.manual_seed(1)
     ref_sums, ref_counts, ref_log_alpha = plain_sac(ref_agent, ref_target, ref_rb, args, n_updates)
 
-    assert (loop["update_credit"], loop["n_updates"], loop["global_update"]) == (0.5, n_updates, n_updates)
+    assert (loop["update_credit"], loop["global_update"]) == (0.5, n_updates)
     policy_steps = len(range(0, n_updates, policy_frequency)) * policy_frequency
     assert calls == {"critic_step": n_updates, "actor_step": policy_steps}
-    assert loop["stats_count"] == ref_counts
+    window = run_utils.LogWindow(n_updates, guard=None)  # as the loop adds what its updates logged
+    window.add(loop["logged"], 0.0, 1, updates=n_updates)
+    assert window.counts == ref_counts and window.updates == n_updates
     assert ref_counts["losses/actor_loss"] == policy_steps and ref_counts["losses/alpha"] == n_updates
     for k, v in ref_sums.items():
-        assert torch.allclose(loop["stats_sum"][k], v, rtol=1e-4, atol=1e-6), f"{k}: {loop['stats_sum'][k]} != {v}"
+        assert torch.allclose(window.sums[k], v, rtol=1e-4, atol=1e-6), f"{k}: {window.sums[k]} != {v}"
     assert_close_modules(agent, ref_agent, "agent")
     assert_close_modules(target, ref_target, "target")
     assert torch.allclose(log_alpha, ref_log_alpha, rtol=1e-5, atol=1e-7)

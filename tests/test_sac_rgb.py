@@ -12,6 +12,7 @@ import ast
 import copy
 import functools
 import importlib.util
+import inspect
 import json
 import math
 import os
@@ -31,6 +32,7 @@ import torch.nn as nn  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+import run_utils  # noqa: E402
 import sac_gpt  # noqa: E402
 import sac_gpt_rgb  # noqa: E402
 
@@ -470,19 +472,11 @@ def test_rgb_agent_keeps_sac_gpts_code_where_rgb_needs_no_change():
         "ActorCritic.critic_features",
         "ActorCritic.actor_parameters",
         "ActorCritic.critic_parameters",
-        "cpu_threads",
-        "grad_norm",
         "update_targets",
         "update_critic",
         "update_actor",
         "update_alpha",
-        "check_memory",
-        "nonfinite",
-        "stop_run",
-        "stop_requests",
-        "exit_on_request",
         "save_checkpoint",
-        "load_checkpoint",
         "SequenceReplayBuffer._window_starts",
         "SequenceReplayBuffer.acting_window",
         "SequenceReplayBuffer.gather",
@@ -495,9 +489,10 @@ def test_rgb_agent_keeps_sac_gpts_code_where_rgb_needs_no_change():
     assert code_of(rgb["evaluate"]) == code_of(
         replaced(code_of(gpt["evaluate"]), OBS_SHAPES, ("obs_dim, act_dim,", "frame_shape, state_dim, act_dim,"))
     )
-    # the env-output check reads an observation's state vector (its uint8 frame is always finite)
+    # the env-output check reads an observation's state vector (its uint8 frame is always finite), so it is not
+    # run_utils' one that sac_gpt.py calls
     nonfinite_env_output = replaced(
-        gpt["nonfinite_env_output"],
+        inspect.getsource(run_utils.nonfinite_env_output),
         ('("observation", next_obs)', '("observation", next_obs.get("state", np.zeros((len(rewards), 0))))'),
         ("np.asarray(o) for o", 'np.asarray(o.get("state", ())) for o'),
     )
@@ -518,6 +513,7 @@ def test_rgb_agent_keeps_sac_gpts_code_where_rgb_needs_no_change():
             "args.buffer_size, args.num_envs, frame_shape, state_dim, act_dim,",
         ),
         ("(each observation stored once)", "(each frame stored once, as uint8)"),  # a printed string: code
+        ("run_utils.nonfinite_env_output(", "nonfinite_env_output("),
     )
     assert code_of(rgb["__main__"]) == code_of(main)
     # every Args field but the env's keeps sac_gpt.py's default; the RGB fields are new
@@ -549,20 +545,11 @@ SHARED_WITH_RGB = [
     "ActorCritic.critic_features",
     "ActorCritic.actor_parameters",
     "ActorCritic.critic_parameters",
-    "cpu_threads",
-    "grad_norm",
     "update_targets",
     "update_critic",
     "update_actor",
     "update_alpha",
-    "check_memory",
-    "nonfinite",
-    "nonfinite_env_output",
-    "stop_run",
-    "stop_requests",
-    "exit_on_request",
     "save_checkpoint",
-    "load_checkpoint",
 ]
 
 
@@ -961,13 +948,13 @@ SHARED_BY_THE_FIVE = ["is_maniskill", "setup_maniskill", "update_alpha", "update
 
 def shared_pieces(path):
     """By code_of: the ManiSkill3 predicate and set-up, the alpha step and the policy phase, the main loop's --utd update
-    statement (`for _ in range(int(update_credit)):`) and check_args's eval-quota check."""
+    statement (`for _ in range(n_updates):`) and check_args's eval-quota check."""
     with open(path) as f:
         text = f.read()
     tree = ast.parse(text)
     functions = {node.name: node for node in tree.body if isinstance(node, ast.FunctionDef)}
     pieces = {name: code_of(ast.get_source_segment(text, functions[name])) for name in SHARED_BY_THE_FIVE}
-    (loop,) = [n for n in ast.walk(tree) if isinstance(n, ast.For) and ast.unparse(n.iter) == "range(int(update_credit))"]
+    (loop,) = [n for n in ast.walk(tree) if isinstance(n, ast.For) and ast.unparse(n.iter) == "range(n_updates)"]
     pieces["the loop's updates"] = code_of(ast.get_source_segment(text, loop))
     (check,) = [n for n in functions["check_args"].body if isinstance(n, ast.If) and "num_eval_envs !=" in ast.unparse(n.test)]
     pieces["the eval quota check"] = code_of(ast.get_source_segment(text, check))

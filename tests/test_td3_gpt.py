@@ -12,6 +12,7 @@ import pytest
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import run_utils  # noqa: E402
 import td3_gpt  # noqa: E402
 
 M = 3  # context length of the hand-written windows
@@ -506,7 +507,7 @@ def test_checkpoint_round_trip(tmp_path):
         rb=rb,
     )
 
-    ckpt = td3_gpt.load_checkpoint(path)  # weights_only=True
+    ckpt = run_utils.load_checkpoint(path, "td3_gpt.py", td3_gpt.CHECKPOINT_FORMAT, td3_gpt.Args)  # weights_only=True
     args2 = td3_gpt.Args(**ckpt["args"])
     assert args2 == args and ckpt["global_step"] == 1234 and ckpt["run_name"] == "run"
     agent2 = td3_gpt.ActorCritic(FakeVecEnv, args2)

@@ -1,4 +1,4 @@
-"""Threads follow the CPUs the process may use (not the machine's count), every agent prints the number it chose,
+"""Every agent prints the number of threads it chose (run_utils.cpu_threads, tested in tests/test_run_utils.py),
 --compile runs end to end (PPO here; TD3 and SAC through bench/gpu_check.sh, the prepared GPU check, on its CPU path)."""
 
 import os
@@ -8,27 +8,8 @@ import sys
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
-import td3_gpt  # noqa: E402
-
 ENV = dict(os.environ, PYTHONDONTWRITEBYTECODE="1", MKL_NUM_THREADS="1", WANDB_MODE="offline")
 ENV.pop("OMP_NUM_THREADS", None)
-
-
-def test_threads_come_from_omp_num_threads_then_the_affinity_mask(monkeypatch):
-    monkeypatch.setenv("OMP_NUM_THREADS", "3")
-    assert td3_gpt.cpu_threads() == 3
-    monkeypatch.delenv("OMP_NUM_THREADS")
-    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})  # a SLURM cpuset of one CPU
-    assert td3_gpt.cpu_threads() == 1
-    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3, 4, 5})
-    expected = 6
-    if os.path.exists("/sys/fs/cgroup/cpu.max"):  # a container's CPU quota caps it
-        quota, period = open("/sys/fs/cgroup/cpu.max").read().split()
-        expected = 6 if quota == "max" else min(6, max(1, int(quota) // int(period)))
-    assert td3_gpt.cpu_threads() == expected
-    monkeypatch.setenv("OMP_NUM_THREADS", "")  # set but empty: ignored, as torch ignores it
-    assert td3_gpt.cpu_threads() == expected
 
 
 def run(argv, cwd, env=ENV, timeout=600):

@@ -1,0 +1,255 @@
+"""The plumbing every agent shares and no researcher needs to change, in one module (as CleanRL's scripts import
+cleanrl_utils): the process set-up (line-buffered output, torch threads, denormals), the replay-memory check, the
+resume arguments, the finite-value guards and the SIGTERM stop, atomic checkpoint files and their identity-checked
+load, gradient norms, the log window and the progress line.
+
+What a researcher changes stays in each agent's own file: Args, check_args, make_env, the networks, the buffer and its
+slicing, the updates, evaluation, what a checkpoint stores, and the loop. Each helper takes what is the agent's own (its
+script name, its checkpoint format, its Args class) as arguments, so one copy serves every agent.
+"""
+
+import collections
+import os
+import signal
+import sys
+import time
+from dataclasses import fields, replace
+
+import numpy as np
+import torch
+
+
+def cpu_threads():
+    """torch's threads without --threads: OMP_NUM_THREADS where it is set, else the CPUs this process may use (its affinity
+    mask, as SLURM's cpusets set it, capped by a cgroup v2 CPU quota), not the machine's count."""
+    if os.environ.get("OMP_NUM_THREADS", "").isdigit() and int(os.environ["OMP_NUM_THREADS"]) > 0:
+        return int(os.environ["OMP_NUM_THREADS"])
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    try:
+        with open("/sys/fs/cgroup/cpu.max") as f:
+            quota, period = f.read().split()
+        if quota != "max":
+            n = min(n, max(1, int(quota) // int(period)))
+    except (OSError, ValueError):
+        pass
+    return n
+
+
+def set_up_process(threads):
+    """What every run does first: every printed line reaches a redirected log when it is printed (nohup, a sweep's log,
+    SLURM's output file; Python would otherwise hold stdout in 8 KB blocks), torch gets as many threads as this process
+    has CPUs (torch's default counts the machine's, which oversubscribes a shared node), and denormal floats (below
+    1.2e-38) are flushed to zero: the tiny activations and gradients of a collapsed backbone make CPU kernels several
+    times slower (bench/denormal.py), and no value above that range changes. Prints the thread count."""
+    if hasattr(sys.stdout, "reconfigure"):  # a text stream (a notebook's may be another kind of object)
+        sys.stdout.reconfigure(line_buffering=True)
+    torch.set_num_threads(threads or cpu_threads())
+    torch.set_flush_denormal(True)
+    print(
+        f"torch threads: {torch.get_num_threads()}"
+        + ("" if threads else " (OMP_NUM_THREADS, else the CPUs this process may use; --threads sets it)")
+    )
+
+
+def check_memory(needed, buffer_size, num_envs):
+    """Stop before any work if the replay buffer cannot fit: numpy allocates it lazily, so it would fail hours in."""
+    available = None
+    try:
+        with open("/proc/meminfo") as f:
+            available = next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
+        with open("/sys/fs/cgroup/memory.max") as f:  # a container's or SLURM job's limit, where one is set
+            limit = f.read().strip()
+        with open("/sys/fs/cgroup/memory.current") as f:
+            available = available if limit == "max" else min(available, int(limit) - int(f.read()))
+    except (OSError, ValueError, StopIteration):
+        pass
+    if available is not None and needed > available:
+        fits = max(num_envs, int(buffer_size * available / needed) // num_envs * num_envs)
+        raise ValueError(
+            f"--buffer-size {buffer_size} needs {needed / 2**30:.2f} GiB of replay buffer but "
+            f"{available / 2**30:.2f} GiB are available: use --buffer-size {fits} or less"
+        )
+
+
+def resumed_args(cli_args, checkpoint, machine, evaluation=()):
+    """The arguments of a run continued (--resume) or evaluated (--eval-checkpoint) from a checkpoint: the checkpoint's
+    own, so the networks match, except the fields named in `machine` (this machine's: threads, compile, ...) and, under
+    --eval-checkpoint, those in `evaluation` (where the evaluation runs: its episodes, video, device), which come from
+    the command line."""
+    keep = (*machine, *evaluation) if cli_args.eval_checkpoint else tuple(machine)
+    return replace(type(cli_args)(**checkpoint["args"]), **{name: getattr(cli_args, name) for name in keep})
+
+
+def nonfinite(named_values):
+    """The names of the non-finite entries of (name, tensor or float) pairs: a NaN or inf anywhere in a tensor makes its norm
+    non-finite, so one foreach norm and one host sync check them all."""
+    names, values = zip(*named_values)
+    tensors = [torch.as_tensor(v, dtype=torch.float32).reshape(-1) for v in values]
+    finite = torch.stack(torch._foreach_norm(tensors)).isfinite().tolist()
+    return [name for name, ok in zip(names, finite) if not ok]
+
+
+def nonfinite_env_output(actions, next_obs, rewards, infos):
+    """ "env E's FIELD" for the first non-finite action taken, or observation, reward or final observation returned, of
+    a vector-env step (a policy with non-finite weights shows first in its actions)."""
+    final_obs = infos.get("final_obs")
+    fields_ = [("action", actions), ("observation", next_obs), ("reward", rewards)]
+    if final_obs is not None:
+        fields_.append(("final observation", [np.zeros(1) if o is None else np.asarray(o) for o in final_obs]))
+    for field, values in fields_:
+        for env, value in enumerate(values):
+            if not np.isfinite(value).all():
+                return f"env {env}'s {field} {np.asarray(value).reshape(-1)[:8].tolist()}"
+    return None
+
+
+class RunGuard:
+    """A run's two ways to end early, for the script named `script`. A non-finite value stops it at once (stop: exit
+    status 1, so sweeps list it as failed), naming the value and the last good checkpoint. SIGTERM (a job's time limit,
+    a SLURM preemption, `kill PID`) only asks it to stop: the loop ends the step it is in (never stopping in
+    mid-update), checkpoints that step with --save-model, and exits with 143 (exit_on_request). Creating the guard
+    installs the SIGTERM handler; last_checkpoint is the file to --resume from, kept up to date by the loop."""
+
+    def __init__(self, script, last_checkpoint=None):
+        self.script, self.last_checkpoint, self.received = script, last_checkpoint, []
+        signal.signal(signal.SIGTERM, lambda signum, frame: self.received.append(signum))
+
+    @property
+    def stop_requested(self):
+        """whether SIGTERM has arrived"""
+        return bool(self.received)
+
+    def stop(self, global_step, what):
+        """End the run at the first non-finite value, in one line that names it (exit status 1: sweeps list it as failed)."""
+        raise SystemExit(
+            f"{self.script}: error: step {global_step}: non-finite {what}; stopped without "
+            f"writing a checkpoint; the last good one: {self.last_checkpoint or 'none (no checkpoint was written)'}"
+        )
+
+    def check_weights(self, global_step, *modules):
+        """Stop if any parameter of the modules went non-finite since the last log window (checked before a checkpoint
+        is written, so the last good one is kept)."""
+        bad = nonfinite([named for module in modules for named in module.named_parameters()])
+        if bad:
+            self.stop(global_step, "weights " + ", ".join(bad[:4]))
+
+    def exit_on_request(self, where):
+        """The end of a run that SIGTERM stopped: one line that names the checkpoint to --resume from, and exit status 143
+        (a shell's status for a process that SIGTERM ended: sweeps count the run as not finished and continue it)."""
+        resume = "no checkpoint (no --save-model)"
+        if self.last_checkpoint:
+            resume = f"continue with --resume {self.last_checkpoint}"
+        print(f"{self.script}: stopped by SIGTERM at {where}: {resume}", file=sys.stderr)
+        raise SystemExit(128 + signal.SIGTERM)
+
+
+def save_atomically(state, path):
+    """torch.save(state) to path atomically: into a temporary file in the same folder, flushed and fsynced, then renamed
+    over path, so the previous checkpoint stays whole until the new one is complete (a kill or a full disk mid-write
+    loses nothing)."""
+    tmp = f"{path}.tmp{os.getpid()}"
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(state, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def load_checkpoint(path, script, checkpoint_format, args_class):
+    """A checkpoint that `script` wrote, in its format `checkpoint_format`, with arguments its `args_class` knows; any
+    other file is a ValueError that says what it is."""
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # a truncated file, or not a torch file at all
+        raise ValueError(
+            f"{path} is not a readable checkpoint ({type(e).__name__}): truncated, or another kind of file"
+        ) from None
+    if not isinstance(checkpoint, dict) or "script" not in checkpoint or "args" not in checkpoint:
+        raise ValueError(f"{path} is not a checkpoint of this project's agents (it records no script)")
+    if checkpoint["script"] != script:
+        raise ValueError(f"{path} was written by {checkpoint['script']}, not {script}: load it with {checkpoint['script']}")
+    if checkpoint.get("format") != checkpoint_format:
+        raise ValueError(
+            f"{path} has checkpoint format {checkpoint.get('format')}; this {script} reads format {checkpoint_format}"
+        )
+    unknown = sorted(set(checkpoint["args"]) - {f.name for f in fields(args_class)})
+    if unknown:
+        raise ValueError(f"{path} has arguments this version of {script} does not know: {', '.join(unknown)}")
+    return checkpoint
+
+
+def grad_norm(parameters):
+    """The global L2 norm of the gradients, as one foreach norm on the device (no host sync)."""
+    grads = [p.grad for p in parameters if p.grad is not None]
+    return torch.nn.utils.get_total_norm(grads) if grads else torch.zeros(())
+
+
+class LogWindow:
+    """The training statistics of the last `log_freq` updates: summed on the device as they come, and written as their
+    means (each over the updates that computed it) with one host sync per window, beside charts/SPS and
+    charts/update_time (seconds per env step in the updates). A non-finite mean stops the run through `guard`."""
+
+    def __init__(self, log_freq, guard):
+        self.log_freq, self.guard = log_freq, guard
+        self.clear()
+
+    def clear(self):
+        self.sums, self.counts, self.updates, self.update_seconds, self.update_steps = {}, {}, 0, 0.0, 0
+
+    def add(self, stats, update_seconds, env_steps, updates=1):
+        """The statistics of `updates` updates (tensors, not synced), their wall time and the env steps they served.
+        stats is one dict, or a list of the dicts they returned in order (SAC's --utd updates of one env step, each with
+        its policy steps): a key that comes several times counts each time."""
+        for k, v in (item for d in ([stats] if isinstance(stats, dict) else stats) for item in d.items()):
+            self.sums[k] = self.sums.get(k, 0.0) + v
+            self.counts[k] = self.counts.get(k, 0) + 1
+        self.updates += updates
+        self.update_seconds += update_seconds
+        self.update_steps += env_steps
+
+    def write_if_full(self, writer, global_step, sps):
+        """Once log_freq updates are in: write the window's means at global_step, stop on a non-finite one, start anew."""
+        if self.updates < self.log_freq:
+            return
+        logged = {k: (v / self.counts[k]).item() for k, v in self.sums.items()}  # the window's one host sync
+        for k, v in logged.items():
+            writer.add_scalar(k, v, global_step)
+        bad = [f"{k} = {v}" for k, v in logged.items() if not np.isfinite(v)]
+        if bad:
+            self.guard.stop(global_step, ", ".join(bad))
+        writer.add_scalar("charts/SPS", sps, global_step)
+        writer.add_scalar("charts/update_time", self.update_seconds / self.update_steps, global_step)
+        self.clear()
+
+
+class Progress:
+    """The console's progress line, about every `seconds`: the step, env steps per second and the time left, both from
+    the last `window` lines' stretch of the run (a few minutes), not from the average since the start, which the fast
+    random-action steps before learning starts would inflate. sps() is that average since the start, CleanRL's
+    charts/SPS."""
+
+    def __init__(self, start_step, total_steps, seconds=30.0, window=10):
+        self.start_time = self.last_print = time.time()
+        self.start_step, self.total_steps, self.seconds = start_step, total_steps, seconds
+        self.marks = collections.deque([(self.start_time, start_step)], maxlen=window + 1)
+
+    def sps(self, global_step):
+        """env steps per second since this start of the run"""
+        return (global_step - self.start_step) / (time.time() - self.start_time)
+
+    def due(self):
+        """whether the next line is due"""
+        return time.time() - self.last_print > self.seconds
+
+    def print(self, global_step, details):
+        """The line at global_step, ending with the agent's own details (its last return, its replay memory, ...)."""
+        now = time.time()
+        self.marks.append((now, global_step))
+        (then, step_then), self.last_print = self.marks[0], now
+        sps = (global_step - step_then) / max(now - then, 1e-9)
+        eta = (self.total_steps - global_step) / max(sps, 1e-9)
+        print(f"step {global_step}/{self.total_steps} | SPS {sps:.0f} | ETA {eta / 60:.1f} min | {details}")

@@ -1,0 +1,267 @@
+"""run_utils.py, the plumbing every agent imports: each helper on its own, that no agent keeps a copy of one, and that a
+run's printed lines reach a redirected log while it runs."""
+
+import ast
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+import pytest
+import torch
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+import run_utils  # noqa: E402
+
+AGENTS = [
+    "td3_gpt.py",
+    "td3_gpt_pomdp.py",
+    "sac_gpt.py",
+    "sac_gpt_rgb.py",
+    "ppo_gpt.py",
+    *(f"baselines/{name}.py" for name in ("td3_mlp", "td3_lstm", "td3_gtrxl", "sac_mlp", "sac_lstm", "sac_cnn")),
+    *(f"baselines/{name}.py" for name in ("ppo_mlp", "ppo_gru", "ppo_gtrxl", "odt")),
+]
+
+
+@pytest.fixture(autouse=True)
+def sigterm_handler_restored():
+    """A RunGuard installs its SIGTERM handler in this process: each test leaves the test process's own in place."""
+    previous = signal.getsignal(signal.SIGTERM)
+    yield
+    signal.signal(signal.SIGTERM, previous)
+
+
+def definitions(path):
+    with open(os.path.join(ROOT, path)) as f:
+        tree = ast.parse(f.read())
+    names = {n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
+    names |= {t.id for n in tree.body if isinstance(n, ast.Assign) for t in n.targets if isinstance(t, ast.Name)}
+    imports = {a.name for n in tree.body if isinstance(n, ast.Import) for a in n.names}
+    return names, imports
+
+
+@pytest.mark.parametrize("path", AGENTS)
+def test_no_agent_keeps_a_copy_of_the_plumbing(path):
+    names, imports = definitions(path)
+    assert "run_utils" in imports
+    moved = {"cpu_threads", "check_memory", "nonfinite", "stop_run", "stop_requests", "exit_on_request"}
+    moved |= {"load_checkpoint", "grad_norm", "PROGRESS_SECONDS"}
+    assert not names & moved, f"{path} defines {sorted(names & moved)}: run_utils has them"
+    # the one helper an agent may keep is its own variant, not run_utils' code
+    if "nonfinite_env_output" in names:
+        sys.path.insert(0, os.path.dirname(os.path.join(ROOT, path)))
+        with open(os.path.join(ROOT, path)) as f:
+            source = f.read()
+        (node,) = [n for n in ast.parse(source).body if getattr(n, "name", None) == "nonfinite_env_output"]
+        from family import code_of
+
+        assert code_of(ast.get_source_segment(source, node)) != code_of(run_utils.nonfinite_env_output), path
+
+
+def test_threads_come_from_omp_num_threads_then_the_affinity_mask(monkeypatch):
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    assert run_utils.cpu_threads() == 3
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})  # a SLURM cpuset of one CPU
+    assert run_utils.cpu_threads() == 1
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3, 4, 5})
+    expected = 6
+    if os.path.exists("/sys/fs/cgroup/cpu.max"):  # a container's CPU quota caps it
+        quota, period = open("/sys/fs/cgroup/cpu.max").read().split()
+        expected = 6 if quota == "max" else min(6, max(1, int(quota) // int(period)))
+    assert run_utils.cpu_threads() == expected
+    monkeypatch.setenv("OMP_NUM_THREADS", "")  # set but empty: ignored, as torch ignores it
+    assert run_utils.cpu_threads() == expected
+
+
+def test_set_up_process_sets_threads_and_line_buffering(monkeypatch, capsys):
+    threads = torch.get_num_threads()
+    try:
+        run_utils.set_up_process(2)
+        assert torch.get_num_threads() == 2 and capsys.readouterr().out == "torch threads: 2\n"
+        monkeypatch.setenv("OMP_NUM_THREADS", "1")
+        run_utils.set_up_process(None)
+        assert capsys.readouterr().out.startswith("torch threads: 1 (OMP_NUM_THREADS, else the CPUs")
+    finally:
+        torch.set_num_threads(threads)
+        torch.set_flush_denormal(False)
+
+
+def test_nonfinite_names_each_bad_value():
+    named = [("a", torch.ones(3)), ("b", torch.tensor([1.0, float("nan")])), ("c", float("inf")), ("d", 2.0)]
+    assert run_utils.nonfinite(named) == ["b", "c"]
+    infos = {"final_obs": np.array([None, np.array([1.0, np.inf])], dtype=object)}
+    ok = (np.zeros((2, 1)), np.zeros((2, 3)), np.zeros(2))
+    assert run_utils.nonfinite_env_output(*ok, {}) is None
+    assert run_utils.nonfinite_env_output(*ok, infos).startswith("env 1's final observation")
+    assert run_utils.nonfinite_env_output(np.array([[0.0], [np.nan]]), *ok[1:], {}).startswith("env 1's action")
+    assert run_utils.nonfinite_env_output(*ok[:2], np.array([0.0, np.inf]), {}) == "env 1's reward [inf]"
+
+
+def test_the_guard_stops_on_a_nonfinite_value_naming_the_last_good_checkpoint():
+    guard = run_utils.RunGuard("agent.py")
+    with pytest.raises(SystemExit) as stop:
+        guard.stop(50, "env 0's reward [nan]")
+    assert str(stop.value) == (
+        "agent.py: error: step 50: non-finite env 0's reward [nan]; stopped without writing a checkpoint; the last "
+        "good one: none (no checkpoint was written)"
+    )
+    net = torch.nn.Linear(2, 2)
+    guard.last_checkpoint = "runs/x/checkpoint.pt"
+    guard.check_weights(60, net, net)  # finite: nothing happens
+    with torch.no_grad():
+        net.bias[1] = float("inf")
+    with pytest.raises(SystemExit) as stop:
+        guard.check_weights(70, torch.nn.Linear(2, 2), net)
+    assert str(stop.value).endswith(
+        "step 70: non-finite weights bias; stopped without writing a checkpoint; the last good one: runs/x/checkpoint.pt"
+    )
+
+
+def test_sigterm_is_a_request_that_exits_143_naming_the_checkpoint(capsys):
+    guard = run_utils.RunGuard("agent.py", last_checkpoint="runs/x/checkpoint.pt")
+    assert not guard.stop_requested
+    os.kill(os.getpid(), signal.SIGTERM)  # handled, not fatal: the run decides when to stop
+    time.sleep(0.01)
+    assert guard.stop_requested
+    with pytest.raises(SystemExit) as stop:
+        guard.exit_on_request("step 300")
+    assert stop.value.code == 143
+    err = capsys.readouterr().err
+    assert err == "agent.py: stopped by SIGTERM at step 300: continue with --resume runs/x/checkpoint.pt\n"
+    guard.last_checkpoint = None
+    with pytest.raises(SystemExit):
+        guard.exit_on_request("step 400")
+    assert capsys.readouterr().err.endswith("at step 400: no checkpoint (no --save-model)\n")
+
+
+@dataclass
+class Args:
+    seed: int = 1
+    threads: Optional[int] = None
+    eval_episodes: int = 10
+    resume: Optional[str] = None
+    eval_checkpoint: Optional[str] = None
+
+
+def test_a_checkpoint_is_written_whole_or_not_at_all_and_loaded_only_by_its_script(tmp_path, monkeypatch):
+    path = str(tmp_path / "checkpoint.pt")
+    state = {"script": "agent.py", "format": 2, "args": {"seed": 3}, "global_step": 100}
+    run_utils.save_atomically(state, path)
+    assert run_utils.load_checkpoint(path, "agent.py", 2, Args)["global_step"] == 100
+
+    def killed(*args, **kwargs):  # the process dies between the write and the rename
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "replace", killed)
+    with pytest.raises(KeyboardInterrupt):
+        run_utils.save_atomically(dict(state, global_step=200), path)
+    monkeypatch.undo()
+    assert run_utils.load_checkpoint(path, "agent.py", 2, Args)["global_step"] == 100
+    assert os.listdir(tmp_path) == ["checkpoint.pt"]  # no temporary file left behind
+    for script, fmt, args_class, words in (
+        ("other.py", 2, Args, "was written by agent.py, not other.py: load it with agent.py"),
+        ("agent.py", 1, Args, "has checkpoint format 2; this agent.py reads format 1"),
+    ):
+        with pytest.raises(ValueError, match=words):
+            run_utils.load_checkpoint(path, script, fmt, args_class)
+    run_utils.save_atomically(dict(state, args={"seed": 3, "new_flag": 1}), path)
+    with pytest.raises(ValueError, match="has arguments this version of agent.py does not know: new_flag"):
+        run_utils.load_checkpoint(path, "agent.py", 2, Args)
+    (tmp_path / "junk.pt").write_text("not a checkpoint\n")
+    with pytest.raises(ValueError, match="is not a readable checkpoint"):
+        run_utils.load_checkpoint(str(tmp_path / "junk.pt"), "agent.py", 2, Args)
+
+
+def test_resumed_args_are_the_checkpoints_but_for_this_machines_fields():
+    checkpoint = {"args": {"seed": 7, "threads": 4, "eval_episodes": 10, "resume": None, "eval_checkpoint": None}}
+    resumed = run_utils.resumed_args(
+        Args(seed=1, threads=1, eval_episodes=2, resume="c.pt"), checkpoint, ("resume", "threads"), ("eval_episodes",)
+    )
+    assert resumed == Args(seed=7, threads=1, eval_episodes=10, resume="c.pt")  # the run's episodes: not an evaluation
+    evaluated = run_utils.resumed_args(
+        Args(seed=1, threads=1, eval_episodes=2, eval_checkpoint="c.pt"),
+        checkpoint,
+        ("eval_checkpoint", "threads"),
+        ("eval_episodes",),
+    )
+    assert evaluated == Args(seed=7, threads=1, eval_episodes=2, eval_checkpoint="c.pt")
+
+
+class Writer:
+    def __init__(self):
+        self.scalars = []
+
+    def add_scalar(self, tag, value, step):
+        self.scalars.append((tag, value, step))
+
+
+def test_the_log_window_writes_each_statistics_mean_once_per_window():
+    writer, window = Writer(), run_utils.LogWindow(3, run_utils.RunGuard("agent.py"))
+    for i, stats in enumerate([{"q": 1.0}, {"q": 2.0, "pi": 10.0}, {"q": 6.0}]):
+        window.add({k: torch.tensor(v) for k, v in stats.items()}, update_seconds=0.5, env_steps=1)
+        window.write_if_full(writer, i + 1, sps=123)
+    # each mean over the updates that computed it: pi only in the second
+    assert writer.scalars == [
+        ("q", 3.0, 3),
+        ("pi", 10.0, 3),
+        ("charts/SPS", 123, 3),
+        ("charts/update_time", 0.5, 3),
+    ]
+    window.add({"q": torch.tensor(float("nan"))}, 0.1, 1)
+    window.write_if_full(writer, 4, sps=1)  # not full: nothing written, nothing checked
+    assert len(writer.scalars) == 4
+    window.add({"q": torch.tensor(1.0)}, 0.1, 1)
+    window.add({"q": torch.tensor(1.0)}, 0.1, 1)
+    with pytest.raises(SystemExit, match="step 6: non-finite q = nan"):
+        window.write_if_full(writer, 6, sps=1)
+
+
+def test_the_progress_lines_rate_and_eta_come_from_the_recent_window(monkeypatch, capsys):
+    clock = [1000.0]
+    monkeypatch.setattr(time, "time", lambda: clock[0])
+    progress = run_utils.Progress(start_step=0, total_steps=100_000, seconds=30.0, window=2)
+    # 10000 fast random-action steps in 10 s, then 100 steps per second
+    clock[0] += 10
+    assert not progress.due()
+    clock[0] += 21
+    progress.print(12_100, "last return -3.0")
+    clock[0] += 30
+    progress.print(15_100, "last return -2.0")
+    clock[0] += 30
+    progress.print(18_100, "last return -1.0")
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "step 12100/100000 | SPS 390 | ETA 3.8 min | last return -3.0"  # since the start: no earlier line
+    # the last two lines' stretch only: 100 steps per second, 81900 steps left
+    assert lines[2] == "step 18100/100000 | SPS 100 | ETA 13.7 min | last return -1.0"
+    assert progress.sps(18_100) == pytest.approx(18_100 / 91)  # CleanRL's charts/SPS: since the start
+    assert progress.due() is False
+    clock[0] += 31
+    assert progress.due()
+
+
+def test_a_runs_lines_reach_a_redirected_log_while_it_runs(tmp_path):
+    """Without PYTHONUNBUFFERED, as `python td3_gpt.py > train.log` runs: the start lines are in the file within
+    seconds, while the run still runs (Python would hold them in an 8 KB block)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    env.update(PYTHONDONTWRITEBYTECODE="1", OMP_NUM_THREADS="1", WANDB_MODE="offline")
+    log = tmp_path / "train.log"
+    flags = ["--env-id", "Pendulum-v1", "--total-timesteps", "1000000", "--no-cuda", "--buffer-size", "10000"]
+    with open(log, "w") as out:
+        proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "td3_gpt.py"), *flags], cwd=tmp_path, env=env, stdout=out)
+    try:
+        deadline = time.time() + 120
+        while "replay buffer:" not in log.read_text() and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.5)
+        assert proc.poll() is None, "the run ended: " + log.read_text()[-2000:]
+        text = log.read_text()
+        assert text.startswith("torch threads: 1") and "replay buffer:" in text, text
+    finally:
+        proc.kill()
+        proc.wait()
