@@ -159,6 +159,22 @@ def save_atomically(state, path):
             os.remove(tmp)
 
 
+def rng_state():
+    """torch's random states, for a checkpoint: the CPU generator's (torch_rng) and every CUDA device's (cuda_rng, empty
+    without CUDA), so a resumed run continues both noise streams."""
+    cuda = torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []
+    return {"torch_rng": torch.get_rng_state(), "cuda_rng": cuda}
+
+
+def restore_rng(checkpoint):
+    """Continue a checkpoint's random streams: the CPU generator's, and the CUDA devices' where this machine has as many as
+    the run that wrote it (a checkpoint written on a CPU, or by a version that stored no cuda_rng, holds none)."""
+    torch.set_rng_state(checkpoint["torch_rng"])
+    cuda = checkpoint.get("cuda_rng") or []
+    if cuda and torch.cuda.is_available() and len(cuda) == torch.cuda.device_count():
+        torch.cuda.set_rng_state_all(cuda)
+
+
 def load_checkpoint(path, script, checkpoint_format, args_class):
     """A checkpoint that `script` wrote, in its format `checkpoint_format`, with arguments its `args_class` knows; any
     other file is a ValueError that says what it is."""
@@ -183,9 +199,13 @@ def load_checkpoint(path, script, checkpoint_format, args_class):
 
 
 def grad_norm(parameters):
-    """The global L2 norm of the gradients, as one foreach norm on the device (no host sync)."""
+    """The global L2 norm of the gradients, as one foreach norm on the device (no host sync); a group with no gradient
+    (a frozen backbone's) gives a zero on the parameters' device, so a CUDA graph holds no CPU tensor."""
+    parameters = list(parameters)
     grads = [p.grad for p in parameters if p.grad is not None]
-    return torch.nn.utils.get_total_norm(grads) if grads else torch.zeros(())
+    if grads:
+        return torch.nn.utils.get_total_norm(grads)
+    return torch.zeros((), device=parameters[0].device if parameters else None)
 
 
 class LogWindow:

@@ -1016,7 +1016,7 @@ def save_checkpoint(
         "q_optimizer": q_optimizer.state_dict(),
         "log_alpha": log_alpha.detach().cpu(),
         "a_optimizer": a_optimizer.state_dict(),
-        "torch_rng": torch.get_rng_state(),
+        **run_utils.rng_state(),  # torch_rng, and cuda_rng on a GPU
         "buffer": rb.state_dict() if rb is not None else None,
     }
     run_utils.save_atomically(state, path)
@@ -1143,7 +1143,7 @@ if __name__ == "__main__":
         with torch.no_grad():
             log_alpha.copy_(checkpoint["log_alpha"])
         a_optimizer.load_state_dict(checkpoint["a_optimizer"])
-        torch.set_rng_state(checkpoint["torch_rng"])
+        run_utils.restore_rng(checkpoint)
         if checkpoint["buffer"] is not None:
             rb.load_state_dict(checkpoint["buffer"])
             rb.end_episodes()

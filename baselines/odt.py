@@ -775,7 +775,7 @@ def save_checkpoint(path, *, model, optimizer, scheduler, temperature_optimizer,
         "temperature_optimizer": temperature_optimizer.state_dict(),
         "obs_mean": torch.from_numpy(stats.obs_mean) if stats is not None else None,
         "obs_std": torch.from_numpy(stats.obs_std) if stats is not None else None,
-        "torch_rng": torch.get_rng_state(),
+        **run_utils.rng_state(),  # torch_rng, and cuda_rng on a GPU
         "buffer": replay.state_dict() if replay is not None else None,
     }
     run_utils.save_atomically(state, path)
@@ -874,7 +874,7 @@ if __name__ == "__main__":
         optimizer.load_state_dict(checkpoint["optimizer"])
         scheduler.load_state_dict(checkpoint["scheduler"])
         temperature_optimizer.load_state_dict(checkpoint["temperature_optimizer"])
-        torch.set_rng_state(checkpoint["torch_rng"])
+        run_utils.restore_rng(checkpoint)
         progress = {k: checkpoint[k] for k in progress}
         if checkpoint["buffer"] is not None:
             replay.load_state_dict(checkpoint["buffer"])

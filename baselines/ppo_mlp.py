@@ -647,7 +647,7 @@ def save_checkpoint(path, *, agent, optimizer, normalizer, rb, args, run_name, g
         "agent": agent.state_dict(),
         "optimizer": optimizer.state_dict(),
         "normalizer": normalizer.state_dict(),
-        "torch_rng": torch.get_rng_state(),
+        **run_utils.rng_state(),  # torch_rng, and cuda_rng on a GPU
         "rollout": rb.state_dict(),
     }
     run_utils.save_atomically(state, path)
@@ -761,7 +761,7 @@ if __name__ == "__main__":
     start_iteration = 0
     if checkpoint is not None:
         optimizer.load_state_dict(checkpoint["optimizer"])
-        torch.set_rng_state(checkpoint["torch_rng"])
+        run_utils.restore_rng(checkpoint)
         rb.load_state_dict(checkpoint["rollout"])
         rb.end_episodes()
         start_iteration = checkpoint["global_step"] // batch_size
@@ -785,6 +785,8 @@ if __name__ == "__main__":
         for step in range(args.num_steps):
             global_step = iteration * batch_size + (step + 1) * args.num_envs
             # ALGO LOGIC: action logic
+            if args.compile:  # one CUDA graph replayed per rollout step: the last step's outputs are consumed
+                torch.compiler.cudagraph_mark_step_begin()
             with torch.no_grad():
                 action, logprob, _, value = act_and_value(*rb.acting_window())
             rb.record(logprob.cpu().numpy(), value.cpu().numpy())

@@ -825,7 +825,7 @@ def save_checkpoint(path, *, agent, target, actor_optimizer, q_optimizer, args, 
         "target": target.state_dict(),
         "actor_optimizer": actor_optimizer.state_dict(),
         "q_optimizer": q_optimizer.state_dict(),
-        "torch_rng": torch.get_rng_state(),
+        **run_utils.rng_state(),  # torch_rng, and cuda_rng on a GPU
         "buffer": rb.state_dict() if rb is not None else None,
     }
     run_utils.save_atomically(state, path)
@@ -947,7 +947,7 @@ if __name__ == "__main__":
     if checkpoint is not None:
         actor_optimizer.load_state_dict(checkpoint["actor_optimizer"])
         q_optimizer.load_state_dict(checkpoint["q_optimizer"])
-        torch.set_rng_state(checkpoint["torch_rng"])
+        run_utils.restore_rng(checkpoint)
         if checkpoint["buffer"] is not None:
             rb.load_state_dict(checkpoint["buffer"])
             rb.end_episodes()

@@ -141,6 +141,28 @@ def test_sigterm_is_a_request_that_exits_143_naming_the_checkpoint(capsys):
     assert capsys.readouterr().err.endswith("at step 400: no checkpoint (no --save-model)\n")
 
 
+def test_random_states_round_trip_and_an_older_checkpoint_without_cuda_states_loads():
+    state = run_utils.rng_state()
+    assert set(state) == {"torch_rng", "cuda_rng"}
+    assert state["cuda_rng"] == [] or torch.cuda.is_available()  # one state per CUDA device, none on a CPU
+    drawn = torch.rand(4)
+    run_utils.restore_rng(state)
+    assert torch.equal(torch.rand(4), drawn)
+    run_utils.restore_rng({"torch_rng": state["torch_rng"]})  # written before checkpoints held cuda_rng
+    assert torch.equal(torch.rand(4), drawn)
+
+
+def test_grad_norm_is_the_global_norm_and_a_zero_on_the_parameters_device_without_gradients():
+    net = torch.nn.Linear(3, 2)
+    net(torch.ones(1, 3)).sum().backward()
+    expected = torch.cat([p.grad.reshape(-1) for p in net.parameters()]).norm()
+    assert torch.allclose(run_utils.grad_norm(net.parameters()), expected)
+    frozen = torch.nn.Linear(3, 2, device="meta")  # no gradient, on another device than the CPU
+    zero = run_utils.grad_norm(frozen.parameters())
+    assert zero.shape == () and zero.device.type == "meta"
+    assert run_utils.grad_norm([]).item() == 0.0
+
+
 @dataclass
 class Args:
     seed: int = 1

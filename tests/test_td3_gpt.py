@@ -510,6 +510,7 @@ def test_checkpoint_round_trip(tmp_path):
     ckpt = run_utils.load_checkpoint(path, "td3_gpt.py", td3_gpt.CHECKPOINT_FORMAT, td3_gpt.Args)  # weights_only=True
     args2 = td3_gpt.Args(**ckpt["args"])
     assert args2 == args and ckpt["global_step"] == 1234 and ckpt["run_name"] == "run"
+    assert ckpt["cuda_rng"] == [] or torch.cuda.is_available()  # the CUDA devices' random states: none on a CPU
     agent2 = td3_gpt.ActorCritic(FakeVecEnv, args2)
     target2 = copy.deepcopy(agent2)
     agent2.load_state_dict(ckpt["agent"])
