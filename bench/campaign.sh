@@ -40,9 +40,10 @@ lane() {  # lane NAME STUDY[:SEED,SEED...]...: the studies' sweeps (or those see
 # the lanes' work, from the finished runs' wall times with both cores busy: studies 4a (15 short runs, 4 h), 3 (10
 # runs of 50k, 7 h) and 2 (9 runs of 100k, about 1.3 h each with denormals flushed; its 3 shared_detach_q runs are an
 # ablation) in lane 1; study 1's 6 td3_gpt runs (about 1.3 h each) and 6 td3_mlp runs (about 15 min) in lane 2. Study
-# 1's 3 td3_lstm runs (128 wide: about 1.3 h each), study 2's ablation and study 4b's 6 runs of 50k are split between the
-# lanes by seed, so that the lanes hold about equal work and never share a run
-lane 1 cpu_rq1_pendulum_p cpu_rq3_slicing cpu_rq2_sharing:1,2 cpu_rq1_hopper_p:3 cpu_compare_mujoco:3 &
-lane 2 cpu_rq1_hopper_p:1,2 cpu_compare_mujoco:1,2 cpu_rq2_sharing:3 &
+# 1's 3 td3_lstm runs (128 wide: about 1.3 h each), study 2's ablation, study 4b's 6 runs of 50k and study 10's 3 runs of
+# 50k (about 40 min each) are split between the lanes by seed, so that the lanes hold about equal work and never share a
+# run
+lane 1 cpu_rq1_pendulum_p cpu_rq3_slicing cpu_rq3_masking:1 cpu_rq2_sharing:1,2 cpu_rq1_hopper_p:3 cpu_compare_mujoco:3 &
+lane 2 cpu_rq3_masking:2,3 cpu_rq1_hopper_p:1,2 cpu_compare_mujoco:1,2 cpu_rq2_sharing:3 &
 wait
 echo "=== campaign done $(date -Is)"

@@ -25,6 +25,7 @@ Studies (sweep folders under <campaign>/runs/sweeps/):
   rq2_sharing     cpu_rq2_sharing (shared, frozen, the ablation shared_detach_q) + cpu_compare_mujoco's td3_gpt
                   HalfCheetah-v4 runs (separate)
   rq3_slicing     cpu_rq3_slicing: td3_gpt on Hopper-v4, within_episode / cross_episode x first_obs, zeros / every_token
+  rq3_masking     cpu_rq3_masking (cross_episode without masking) + cpu_rq3_slicing's within_episode, first_obs, zeros
   rq1_pendulum_p  cpu_rq1_pendulum_p: td3_gpt_pomdp on Pendulum-P-v1, four conditionings at context 10, obs_only at 1
   rq1_hopper_p    cpu_rq1_hopper_p: td3_gpt_pomdp on Hopper-P-v4, obs_only vs embed_concat
   latent          t-SNE of h_t from cpu_compare_mujoco's td3_gpt HalfCheetah-v4 final model
@@ -146,6 +147,37 @@ STUDIES = {
             "within_episode",
             "greater",
             f"median:{UPDATE_TAG}",
+        ),
+    ),
+    "rq3_masking": dict(
+        sweeps=[("cpu_rq3_masking", None)]
+        + [("cpu_rq3_slicing", (HOP, f"td3_gpt+slicing={arm}")) for arm in ("within_episode",)]
+        + [("cpu_rq3_slicing", (HOP, f"td3_gpt+slicing=cross_episode+masking={m}")) for m in ("first_obs", "zeros")],
+        planned=12,
+        what="Study 10, RQ3 masking (the paper's App. C, fig:2in1, on one env): td3_gpt on Hopper-v4 at study 3's setting, "
+        "cross-episode slicing without masking (sweeps/cpu_rq3_masking.sh); within_episode and cross_episode with "
+        "first_obs and zeros masking are study rq3_slicing's runs; seeds 1 2 3, 50k steps",
+        claims=[
+            c
+            for m in ("first_obs", "zeros")
+            for c in claim(
+                f"masking helps cross-episode slicing: cross_episode+{m} returns above cross_episode+none",
+                HOP,
+                f"cross_episode+{m}",
+                "cross_episode+none",
+                "greater",
+                "final",
+                "best",
+            )
+        ]
+        + claim(
+            "cross-episode slicing without masking earns more than within_episode in the first context-1 steps",
+            HOP,
+            "cross_episode+none",
+            "within_episode",
+            "greater",
+            "early_first:last",
+            "early_first:all",
         ),
     ),
     "rq1_pendulum_p": dict(
@@ -386,7 +418,7 @@ def group_name(study, label, runs):
     suffix = suffix[suffix.index(",") :] if "," in suffix else ""  # group-by auto's ",key=value", not its "+key=value"
     if study == "rq2_sharing":
         return (run.args.get("sharing") or dict(logs.grid_labels(run.exp_name)).get("sharing", "separate")) + suffix
-    if study == "rq3_slicing" and logs.grid_labels(run.exp_name):
+    if study in ("rq3_slicing", "rq3_masking") and logs.grid_labels(run.exp_name):
         return "+".join(v for _, v in logs.grid_labels(run.exp_name)) + suffix
     return label.split("+", 1)[1] if "+" in run.exp_name else label
 
@@ -649,7 +681,7 @@ def report(study, out, command, report_only, meta, written, notes):
             if study == "rq2_sharing":
                 summary["grad_norms"], summary["grad_norm_ratios"] = rq2_grad_norms(study, groups)
                 summary["windows"] = rq2_windows(study, groups)
-            if study == "rq3_slicing":
+            if study in ("rq3_slicing", "rq3_masking"):
                 summary["early_rewards"], summary["update_time"] = rq3_slicing(study, groups)
             summary["verdicts"] = verdicts(study, groups)
     write_json(os.path.join(report_dir, "summary.json"), summary, written)

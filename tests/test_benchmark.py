@@ -426,6 +426,7 @@ def test_there_is_a_sweep_file_for_each_study():
         "cpu_compare_mujoco",
         "cpu_rq2_sharing",
         "cpu_rq3_slicing",
+        "cpu_rq3_masking",
         "cpu_rq1_pendulum_p",
         "cpu_rq1_hopper_p",
     ):
