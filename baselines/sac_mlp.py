@@ -166,6 +166,8 @@ class Args:
 
 LAVAPIPE_ICD = os.path.join(sys.prefix, "share", "vulkan", "icd.d", "lvp_icd.json")
 """the CPU Vulkan device (Mesa's lavapipe) that scripts/install_maniskill.sh registers in the virtual environment"""
+NVIDIA_DRIVER = "/proc/driver/nvidia/version"
+"""present where an NVIDIA kernel driver is loaded: SAPIEN then renders on the GPU, never on the CPU device"""
 
 
 def is_maniskill(env_id):
@@ -179,9 +181,11 @@ def is_maniskill(env_id):
 
 
 def setup_maniskill(env_id):
-    """Make ManiSkill3's tasks available: a Vulkan device for SAPIEN (the venv's lavapipe, unless one is chosen), then
+    """Make ManiSkill3's tasks available: a Vulkan device for SAPIEN (the venv's lavapipe, unless one is chosen or an NVIDIA
+    driver is loaded), then
     import mani_skill so that its tasks register; where mani_skill is missing, a one-line ValueError naming env_id."""
-    if "VK_ICD_FILENAMES" not in os.environ and os.path.isfile(LAVAPIPE_ICD):
+    # the venv's CPU device only where no NVIDIA driver is loaded: a venv built on a CPU machine may run on a GPU node
+    if "VK_ICD_FILENAMES" not in os.environ and os.path.isfile(LAVAPIPE_ICD) and not os.path.exists(NVIDIA_DRIVER):
         os.environ["VK_ICD_FILENAMES"] = LAVAPIPE_ICD  # SAPIEN needs a Vulkan device, even for state observations
     try:
         import mani_skill.envs  # noqa: F401  (registers ManiSkill3's tasks)

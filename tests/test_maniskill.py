@@ -82,6 +82,7 @@ def failing_mani_skill(tmp_path, monkeypatch):
     assert "mani_skill" not in sys.modules
     monkeypatch.setenv("VK_ICD_FILENAMES", "")  # recorded, so that what setup_maniskill sets is undone afterwards
     monkeypatch.delenv("VK_ICD_FILENAMES")
+    monkeypatch.setattr(sac_gpt, "NVIDIA_DRIVER", str(tmp_path / "no-nvidia-driver"))  # a CPU machine, wherever this runs
 
 
 def test_the_venvs_lavapipe_device_is_set_before_mani_skill_loads(tmp_path, monkeypatch, failing_mani_skill):
@@ -103,6 +104,18 @@ def test_a_vulkan_device_chosen_by_the_user_is_kept(tmp_path, monkeypatch, faili
     assert os.environ["VK_ICD_FILENAMES"] == "/usr/share/vulkan/icd.d/nvidia_icd.json"
     monkeypatch.delenv("VK_ICD_FILENAMES")
     monkeypatch.setattr(sac_gpt, "LAVAPIPE_ICD", str(tmp_path / "missing.json"))  # nothing installed: left unset
+    with pytest.raises(ValueError):
+        sac_gpt.setup_maniskill("PickCube-v1")
+    assert "VK_ICD_FILENAMES" not in os.environ
+
+
+def test_where_an_nvidia_driver_is_loaded_the_cpu_device_is_not_chosen(tmp_path, monkeypatch, failing_mani_skill):
+    icd = tmp_path / "lvp_icd.json"
+    icd.write_text("{}")
+    driver = tmp_path / "version"
+    driver.write_text("NVRM version: NVIDIA UNIX x86_64 Kernel Module\n")
+    monkeypatch.setattr(sac_gpt, "LAVAPIPE_ICD", str(icd))
+    monkeypatch.setattr(sac_gpt, "NVIDIA_DRIVER", str(driver))  # a venv built on a CPU machine, run on a GPU node
     with pytest.raises(ValueError):
         sac_gpt.setup_maniskill("PickCube-v1")
     assert "VK_ICD_FILENAMES" not in os.environ
