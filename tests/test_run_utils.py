@@ -18,6 +18,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 import run_utils  # noqa: E402
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from family import code_of  # noqa: E402
+
 AGENTS = [
     "td3_gpt.py",
     "td3_gpt_pomdp.py",
@@ -55,12 +58,9 @@ def test_no_agent_keeps_a_copy_of_the_plumbing(path):
     assert not names & moved, f"{path} defines {sorted(names & moved)}: run_utils has them"
     # the one helper an agent may keep is its own variant, not run_utils' code
     if "nonfinite_env_output" in names:
-        sys.path.insert(0, os.path.dirname(os.path.join(ROOT, path)))
         with open(os.path.join(ROOT, path)) as f:
             source = f.read()
         (node,) = [n for n in ast.parse(source).body if getattr(n, "name", None) == "nonfinite_env_output"]
-        from family import code_of
-
         assert code_of(ast.get_source_segment(source, node)) != code_of(run_utils.nonfinite_env_output), path
 
 
