@@ -1,7 +1,7 @@
 """The plumbing every agent shares and no researcher needs to change, in one module (as CleanRL's scripts import
 cleanrl_utils): the process set-up (line-buffered output, torch threads, denormals), the replay-memory check, the
 resume arguments, the finite-value guards and the SIGTERM stop, atomic checkpoint files and their identity-checked
-load, gradient norms, the log window and the progress line.
+load, gradient norms, the log window, the evaluation's log lines and the progress line.
 
 What a researcher changes stays in each agent's own file: Args, check_args, make_env, the networks, the buffer and its
 slicing, the updates, evaluation, what a checkpoint stores, and the loop. Each helper takes what is the agent's own (its
@@ -133,6 +133,21 @@ class RunGuard:
         if bad:
             self.stop(global_step, "weights " + ", ".join(bad[:4]))
 
+    def checkpoint(self, path, save, global_step, writer, *modules):
+        """Write the loop's checkpoint: stop first if a weight of the modules went non-finite (the last good checkpoint
+        is kept), flush the log so that it holds every step up to the checkpoint (a kill after it loses none of them),
+        then save(path, global_step=global_step) and make path the one to --resume from."""
+        self.check_weights(global_step, *modules)
+        writer.flush()
+        self.last_checkpoint = path
+        save(path, global_step=global_step)
+
+    def exit_if_requested(self, where, writer):
+        """After a whole step (or iteration): if SIGTERM has arrived, close the log and exit_on_request."""
+        if self.stop_requested:
+            writer.close()
+            self.exit_on_request(where)
+
     def exit_on_request(self, where):
         """The end of a run that SIGTERM stopped: one line that names the checkpoint to --resume from, and exit status 143
         (a shell's status for a process that SIGTERM ended: sweeps count the run as not finished and continue it)."""
@@ -141,6 +156,26 @@ class RunGuard:
             resume = f"continue with --resume {self.last_checkpoint}"
         print(f"{self.script}: stopped by SIGTERM at {where}: {resume}", file=sys.stderr)
         raise SystemExit(128 + signal.SIGTERM)
+
+
+def reached(global_step, freq, steps_per_iteration):
+    """Whether this iteration's step reaches or passes a multiple of freq (0: never): global_step moves
+    steps_per_iteration (num_envs, or PPO's batch) at a time, so the iteration that crosses a multiple counts."""
+    return freq > 0 and global_step % freq < steps_per_iteration
+
+
+def write_evaluation(writer, global_step, returns, lengths, early, success=None):
+    """Log one evaluation (the arrays an agent's evaluate returns) under CleanRL-style eval/ tags and print its line:
+    the mean return and length, the mean reward of each early step of the episodes (eval/early_reward_KK, the RQ3
+    measure), and, for a task that reports success (success: per episode, once and at its end), both success rates."""
+    writer.add_scalar("eval/episodic_return", returns.mean(), global_step)
+    writer.add_scalar("eval/episodic_length", lengths.mean(), global_step)
+    for k, r in enumerate(np.nanmean(early, axis=0) if len(early[0]) else []):
+        writer.add_scalar(f"eval/early_reward_{k:02d}", r, global_step)
+    if success is not None and not np.isnan(success).all():  # a task that reports success
+        writer.add_scalar("eval/success_once", np.nanmean(success[:, 0]), global_step)
+        writer.add_scalar("eval/success_at_end", np.nanmean(success[:, 1]), global_step)
+    print(f"eval at step {global_step}: eval/episodic_return {returns.mean():.2f} +- {returns.std():.2f}")
 
 
 def save_atomically(state, path):
@@ -223,7 +258,8 @@ class LogWindow:
     def add(self, stats, update_seconds, env_steps, updates=1):
         """The statistics of `updates` updates (tensors, not synced), their wall time and the env steps they served.
         stats is one dict, or a list of the dicts they returned in order (SAC's --utd updates of one env step, each with
-        its policy steps): a key that comes several times counts each time."""
+        its policy steps; PPO's minibatch updates of one iteration, added as one with log_freq 1): a key that comes
+        several times counts each time."""
         for k, v in (item for d in ([stats] if isinstance(stats, dict) else stats) for item in d.items()):
             self.sums[k] = self.sums.get(k, 0.0) + v
             self.counts[k] = self.counts.get(k, 0) + 1

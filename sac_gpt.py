@@ -65,6 +65,7 @@ import random
 import sys
 import time
 from dataclasses import asdict, dataclass
+from functools import partial
 from typing import Literal, NamedTuple, Optional
 
 import gymnasium as gym
@@ -1074,25 +1075,14 @@ if __name__ == "__main__":
 
     agent = ActorCritic(envs, args).to(device)
     target = copy.deepcopy(agent)
-    # fused Adam: one kernel over all parameters; CUDA graphs (--compile on CUDA) need its state on the device
-    adam = dict(lr=args.learning_rate, fused=True, capturable=args.compile and device.type == "cuda")
-    q_optimizer = optim.Adam(agent.critic_parameters(), **adam)
-    actor_optimizer = optim.Adam(agent.actor_parameters(), **adam)
-    # the entropy coefficient alpha = exp(log_alpha), tuned toward the target entropy -act_dim with --autotune
-    target_entropy = -float(np.prod(envs.single_action_space.shape))
-    log_alpha = torch.full((1,), math.log(args.alpha), device=device, requires_grad=True)
-    a_optimizer = optim.Adam([log_alpha], **adam)
     if checkpoint is not None:
         agent.load_state_dict(checkpoint["agent"])
         target.load_state_dict(checkpoint["target"])
-    critic_step, actor_step = update_critic, update_actor
-    if args.compile:  # acting (evaluate() too) and both update steps; on CUDA each is replayed as a CUDA graph
-        mode = "reduce-overhead" if device.type == "cuda" else None
-        agent.act = torch.compile(agent.act, mode=mode)
-        critic_step, actor_step = torch.compile(update_critic, mode=mode), torch.compile(update_actor, mode=mode)
-    agent_params, target_params = list(agent.parameters()), list(target.parameters())
+    compile_mode = "reduce-overhead" if device.type == "cuda" else None  # on CUDA each compiled step is a CUDA graph
+    if args.compile:  # acting, evaluate() included
+        agent.act = torch.compile(agent.act, mode=compile_mode)
 
-    if args.eval_checkpoint:
+    if args.eval_checkpoint:  # evaluation only: the checkpoint's policy, then exit
         returns, lengths, early, success = evaluate(agent, eval_envs, args, device, seed=args.seed + 100_000)
         print(
             f"{args.eval_checkpoint}: eval/episodic_return {returns.mean():.2f} +- {returns.std():.2f} "
@@ -1106,6 +1096,20 @@ if __name__ == "__main__":
             )
         )
         raise SystemExit(0)
+
+    # fused Adam: one kernel over all parameters; CUDA graphs (--compile on CUDA) need its state on the device
+    adam = dict(lr=args.learning_rate, fused=True, capturable=args.compile and device.type == "cuda")
+    q_optimizer = optim.Adam(agent.critic_parameters(), **adam)
+    actor_optimizer = optim.Adam(agent.actor_parameters(), **adam)
+    # the entropy coefficient alpha = exp(log_alpha), tuned toward the target entropy -act_dim with --autotune
+    target_entropy = -float(np.prod(envs.single_action_space.shape))
+    log_alpha = torch.full((1,), math.log(args.alpha), device=device, requires_grad=True)
+    a_optimizer = optim.Adam([log_alpha], **adam)
+    critic_step, actor_step = update_critic, update_actor
+    if args.compile:  # both update steps
+        critic_step = torch.compile(update_critic, mode=compile_mode)
+        actor_step = torch.compile(update_actor, mode=compile_mode)
+    agent_params, target_params = list(agent.parameters()), list(target.parameters())
 
     if args.track:
         import wandb
@@ -1140,7 +1144,7 @@ if __name__ == "__main__":
         device=device,
         seed=args.seed,
     )
-    start_iteration, update_after = 0, args.learning_starts  # updates run after this env step
+    start_iteration, learning_starts = 0, args.learning_starts  # random actions up to this env step, updates after it
     if checkpoint is not None:
         actor_optimizer.load_state_dict(checkpoint["actor_optimizer"])
         q_optimizer.load_state_dict(checkpoint["q_optimizer"])
@@ -1151,8 +1155,8 @@ if __name__ == "__main__":
         if checkpoint["buffer"] is not None:
             rb.load_state_dict(checkpoint["buffer"])
             rb.end_episodes()
-        else:  # refill learning_starts steps, acting with the restored policy, before updating again
-            update_after = checkpoint["global_step"] + args.learning_starts
+        else:  # an empty buffer: refilled as a fresh run fills it, learning_starts random steps before updating again
+            learning_starts = checkpoint["global_step"] + args.learning_starts
         start_iteration = checkpoint["global_step"] // args.num_envs
         print(
             f"resumed {run_name} at step {checkpoint['global_step']} (replay buffer "
@@ -1160,6 +1164,18 @@ if __name__ == "__main__":
         )
     print(f"replay buffer: {rb.bytes_per_transition():.0f} bytes per stored transition (each observation stored once)")
 
+    save = partial(
+        save_checkpoint,
+        agent=agent,
+        target=target,
+        actor_optimizer=actor_optimizer,
+        q_optimizer=q_optimizer,
+        log_alpha=log_alpha,
+        a_optimizer=a_optimizer,
+        args=args,
+        run_name=run_name,
+        rb=rb if args.save_buffer else None,
+    )
     guard = run_utils.RunGuard(SCRIPT, last_checkpoint=args.resume)  # a non-finite value stops the run, SIGTERM after its step
     progress = run_utils.Progress(start_iteration * args.num_envs, args.total_timesteps)
     last_return = float("nan")
@@ -1171,9 +1187,9 @@ if __name__ == "__main__":
     rb.observe(obs)
     num_iterations = args.total_timesteps // args.num_envs
     for iteration in range(start_iteration, num_iterations):
-        global_step = (iteration + 1) * args.num_envs
+        global_step, last = (iteration + 1) * args.num_envs, iteration == num_iterations - 1
         # ALGO LOGIC: put action logic here
-        if global_step <= args.learning_starts:
+        if global_step <= learning_starts:
             actions = np.array([envs.single_action_space.sample() for _ in range(envs.num_envs)])
         else:
             with torch.no_grad():
@@ -1198,7 +1214,7 @@ if __name__ == "__main__":
         rb.observe(obs)
 
         # ALGO LOGIC: training: the --utd updates this vector-env step earned (fractions carry over)
-        if global_step > update_after:
+        if global_step > learning_starts:
             update_clock = time.time()
             update_credit += args.num_envs * args.utd
             logged, n_updates = [], int(update_credit)  # what each update returns, in order
@@ -1223,62 +1239,25 @@ if __name__ == "__main__":
             log_window.add(logged, time.time() - update_clock, args.num_envs, updates=n_updates)
             log_window.write_if_full(writer, global_step, int(progress.sps(global_step)))
 
-        if progress.due() or iteration == num_iterations - 1:
+        if progress.due() or last:
             progress.print(
                 global_step,
                 f"last return {last_return:.1f} | replay buffer {rb.nbytes() * min(1.0, rb.t / rb.capacity) / 2**30:.2f} "
                 f"of {rb.nbytes() / 2**30:.2f} GiB",
             )
 
-        # global_step moves num_envs at a time: the step that reaches or passes a multiple evaluates
-        if (args.eval_freq > 0 and global_step % args.eval_freq < args.num_envs) or iteration == num_iterations - 1:
-            returns, lengths, early, success = evaluate(agent, eval_envs, args, device, seed=args.seed + 100_000)
-            writer.add_scalar("eval/episodic_return", returns.mean(), global_step)
-            writer.add_scalar("eval/episodic_length", lengths.mean(), global_step)
-            for k, r in enumerate(np.nanmean(early, axis=0) if len(early[0]) else []):
-                writer.add_scalar(f"eval/early_reward_{k:02d}", r, global_step)
-            if not np.isnan(success).all():  # a task that reports success
-                writer.add_scalar("eval/success_once", np.nanmean(success[:, 0]), global_step)
-                writer.add_scalar("eval/success_at_end", np.nanmean(success[:, 1]), global_step)
-            print(f"eval at step {global_step}: eval/episodic_return {returns.mean():.2f} +- {returns.std():.2f}")
+        if run_utils.reached(global_step, args.eval_freq, args.num_envs) or last:
+            evaluation = evaluate(agent, eval_envs, args, device, seed=args.seed + 100_000)
+            run_utils.write_evaluation(writer, global_step, *evaluation)
 
-        if args.save_model and (global_step % args.checkpoint_freq < args.num_envs or guard.stop_requested):
-            guard.check_weights(global_step, agent, target)  # non-finite weights: keep the last good checkpoint
-            writer.flush()  # the log holds every step up to the checkpoint: a kill after it loses none of them
-            guard.last_checkpoint = f"runs/{run_name}/checkpoint.pt"
-            save_checkpoint(
-                guard.last_checkpoint,
-                agent=agent,
-                target=target,
-                actor_optimizer=actor_optimizer,
-                q_optimizer=q_optimizer,
-                log_alpha=log_alpha,
-                a_optimizer=a_optimizer,
-                args=args,
-                run_name=run_name,
-                global_step=global_step,
-                rb=rb if args.save_buffer else None,
-            )
-        if guard.stop_requested:  # SIGTERM: the step is whole, and checkpointed with --save-model
-            writer.close()
-            guard.exit_on_request(f"step {global_step}")
+        if args.save_model and (run_utils.reached(global_step, args.checkpoint_freq, args.num_envs) or guard.stop_requested):
+            guard.checkpoint(f"runs/{run_name}/checkpoint.pt", save, global_step, writer, agent, target)
+        guard.exit_if_requested(f"step {global_step}", writer)  # SIGTERM: the step is whole, checkpointed with --save-model
 
     if args.save_model:
-        guard.check_weights(num_iterations * args.num_envs, agent, target)
         model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
-        save_checkpoint(
-            model_path,
-            agent=agent,
-            target=target,
-            actor_optimizer=actor_optimizer,
-            q_optimizer=q_optimizer,
-            log_alpha=log_alpha,
-            a_optimizer=a_optimizer,
-            args=args,
-            run_name=run_name,
-            global_step=num_iterations * args.num_envs,
-            rb=rb if args.save_buffer else None,
-        )
+        guard.check_weights(num_iterations * args.num_envs, agent, target)
+        save(model_path, global_step=num_iterations * args.num_envs)
         print(f"model saved to {model_path}")
 
     envs.close()

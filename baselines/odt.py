@@ -893,12 +893,8 @@ if __name__ == "__main__":
         return float(traj.rewards.sum())
 
     def log_eval(global_step):
-        returns, lengths, early = evaluate(model, eval_env, args, stats, max_ep_len, device, seed=args.seed + 100_000)
-        writer.add_scalar("eval/episodic_return", returns.mean(), global_step)
-        writer.add_scalar("eval/episodic_length", lengths.mean(), global_step)
-        for k, r in enumerate(np.nanmean(early, axis=0) if len(early[0]) else []):
-            writer.add_scalar(f"eval/early_reward_{k:02d}", r, global_step)
-        print(f"eval at step {global_step}: eval/episodic_return {returns.mean():.2f} +- {returns.std():.2f}")
+        evaluation = evaluate(model, eval_env, args, stats, max_ep_len, device, seed=args.seed + 100_000)
+        run_utils.write_evaluation(writer, global_step, *evaluation)
 
     def checkpoint_now(path):
         guard.check_weights(progress["global_step"], model)  # non-finite weights: keep the last good checkpoint

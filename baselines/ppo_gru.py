@@ -51,6 +51,7 @@ import random
 import sys
 import time
 from dataclasses import asdict, dataclass
+from functools import partial
 from typing import Literal, NamedTuple, Optional
 
 import gymnasium as gym
@@ -783,6 +784,20 @@ if __name__ == "__main__":
     action_low, action_high = envs.single_action_space.low, envs.single_action_space.high
 
     agent = Agent(envs, args).to(device)
+    normalizer = Normalizer(obs_dim, args.num_envs, args.gamma)
+    if checkpoint is not None:
+        agent.load_state_dict(checkpoint["agent"])
+        normalizer.load_state_dict(checkpoint["normalizer"])
+
+    if args.eval_checkpoint:  # evaluation only: the checkpoint's policy, then exit
+        returns, lengths, early = evaluate(agent, normalizer, eval_envs, args, device, seed=args.seed + 100_000)
+        print(
+            f"{args.eval_checkpoint}: eval/episodic_return {returns.mean():.2f} +- {returns.std():.2f} "
+            f"over {len(returns)} episodes (length {lengths.mean():.1f}); "
+            f"early rewards {np.round(np.nanmean(early, axis=0), 3).tolist()}"
+        )
+        raise SystemExit(0)
+
     # fused Adam: one kernel over all parameters; a tensor lr, so --compile's graphs see the annealed rate without
     # recompiling (CUDA graphs also need the optimizer's state on the device)
     optimizer = optim.Adam(
@@ -796,19 +811,6 @@ if __name__ == "__main__":
     if args.compile:  # the rollout's acting and the minibatch update; on CUDA each is replayed as a CUDA graph
         mode = "reduce-overhead" if device.type == "cuda" else None
         update_step, act_and_value = torch.compile(update, mode=mode), torch.compile(agent.get_action_and_value, mode=mode)
-    normalizer = Normalizer(obs_dim, args.num_envs, args.gamma)
-    if checkpoint is not None:
-        agent.load_state_dict(checkpoint["agent"])
-        normalizer.load_state_dict(checkpoint["normalizer"])
-
-    if args.eval_checkpoint:
-        returns, lengths, early = evaluate(agent, normalizer, eval_envs, args, device, seed=args.seed + 100_000)
-        print(
-            f"{args.eval_checkpoint}: eval/episodic_return {returns.mean():.2f} +- {returns.std():.2f} "
-            f"over {len(returns)} episodes (length {lengths.mean():.1f}); "
-            f"early rewards {np.round(np.nanmean(early, axis=0), 3).tolist()}"
-        )
-        raise SystemExit(0)
 
     if args.track:
         import wandb
@@ -852,6 +854,15 @@ if __name__ == "__main__":
         start_iteration = checkpoint["global_step"] // batch_size
         print(f"resumed {run_name} at step {checkpoint['global_step']}")
 
+    save = partial(
+        save_checkpoint,
+        agent=agent,
+        optimizer=optimizer,
+        normalizer=normalizer,
+        rb=rb,
+        args=args,
+        run_name=run_name,
+    )
     # a non-finite value stops the run, SIGTERM after the iteration it is in (rollout and update)
     guard = run_utils.RunGuard(SCRIPT, last_checkpoint=args.resume)
     log_window = run_utils.LogWindow(1, guard)  # written at each iteration's end: the means over its minibatch updates
@@ -904,6 +915,7 @@ if __name__ == "__main__":
         update_clock = time.time()
         b_steps, b_env = rb.chunk_starts(args.num_steps)  # minibatches of whole chunks
         b_inds = np.arange(len(b_steps))
+        updates = []  # each minibatch update's statistics (tensors, not synced)
         for epoch in range(args.update_epochs):
             rb.rng.shuffle(b_inds)
             for mb_inds in np.array_split(b_inds, args.num_minibatches):
@@ -911,12 +923,11 @@ if __name__ == "__main__":
                     continue
                 if args.compile:
                     torch.compiler.cudagraph_mark_step_begin()  # the last update's (CUDA graph) outputs are consumed
-                stats = update_step(agent, optimizer, rb.gather(b_steps[mb_inds], b_env[mb_inds]), args)
-                log_window.add(stats, 0.0, 0)  # each averaged over the iteration's updates; their time is added below
+                updates.append(update_step(agent, optimizer, rb.gather(b_steps[mb_inds], b_env[mb_inds]), args))
 
-            if args.target_kl is not None and log_window.updates and stats["losses/approx_kl"] > args.target_kl:
+            if args.target_kl is not None and updates and updates[-1]["losses/approx_kl"] > args.target_kl:
                 break
-        log_window.add({}, time.time() - update_clock, batch_size)  # charts/update_time: the update's seconds per env step
+        log_window.add(updates, time.time() - update_clock, batch_size)  # each averaged over the iteration's updates
 
         slots = rb.rollout_steps(args.num_steps)[1]
         y_pred, y_true = rb.values[slots].ravel(), rb.returns[slots].ravel()
@@ -928,49 +939,22 @@ if __name__ == "__main__":
         writer.add_scalar("losses/explained_variance", explained_var, global_step)
         log_window.write_if_full(writer, global_step, int(progress.sps(global_step)))  # the iteration's one host sync
 
-        if progress.due() or iteration == num_iterations - 1:
+        last = iteration == num_iterations - 1  # the run's last iteration: its progress line and evaluation
+        if progress.due() or last:
             progress.print(global_step, f"last return {last_return:.1f}")
 
-        # global_step moves batch_size at a time: the iteration that reaches or passes a multiple evaluates
-        if (args.eval_freq > 0 and global_step % args.eval_freq < batch_size) or iteration == num_iterations - 1:
-            returns, lengths, early = evaluate(agent, normalizer, eval_envs, args, device, seed=args.seed + 100_000)
-            writer.add_scalar("eval/episodic_return", returns.mean(), global_step)
-            writer.add_scalar("eval/episodic_length", lengths.mean(), global_step)
-            for k, r in enumerate(np.nanmean(early, axis=0) if len(early[0]) else []):
-                writer.add_scalar(f"eval/early_reward_{k:02d}", r, global_step)
-            print(f"eval at step {global_step}: eval/episodic_return {returns.mean():.2f} +- {returns.std():.2f}")
+        if run_utils.reached(global_step, args.eval_freq, batch_size) or last:
+            evaluation = evaluate(agent, normalizer, eval_envs, args, device, seed=args.seed + 100_000)
+            run_utils.write_evaluation(writer, global_step, *evaluation)
 
-        if args.save_model and (global_step % args.checkpoint_freq < batch_size or guard.stop_requested):
-            guard.check_weights(global_step, agent)  # non-finite weights: keep the last good checkpoint
-            writer.flush()  # the log holds every step up to the checkpoint: a kill after it loses none of them
-            guard.last_checkpoint = f"runs/{run_name}/checkpoint.pt"
-            save_checkpoint(
-                guard.last_checkpoint,
-                agent=agent,
-                optimizer=optimizer,
-                normalizer=normalizer,
-                rb=rb,
-                args=args,
-                run_name=run_name,
-                global_step=global_step,
-            )
-        if guard.stop_requested:  # SIGTERM: the iteration is whole, and checkpointed with --save-model
-            writer.close()
-            guard.exit_on_request(f"step {global_step}")
+        if args.save_model and (run_utils.reached(global_step, args.checkpoint_freq, batch_size) or guard.stop_requested):
+            guard.checkpoint(f"runs/{run_name}/checkpoint.pt", save, global_step, writer, agent)
+        guard.exit_if_requested(f"step {global_step}", writer)  # SIGTERM: the iteration is whole, checkpointed if saving
 
     if args.save_model:
-        guard.check_weights(num_iterations * batch_size, agent)
         model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
-        save_checkpoint(
-            model_path,
-            agent=agent,
-            optimizer=optimizer,
-            normalizer=normalizer,
-            rb=rb,
-            args=args,
-            run_name=run_name,
-            global_step=num_iterations * batch_size,
-        )
+        guard.check_weights(num_iterations * batch_size, agent)
+        save(model_path, global_step=num_iterations * batch_size)
         print(f"model saved to {model_path}")
 
     envs.close()

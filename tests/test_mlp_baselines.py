@@ -764,6 +764,28 @@ def test_resume_continues_the_run(e2e, key, tmp_path):
         assert [s for s, _ in logged["losses/qf1_loss"]] == list(range(210, 301, 10))  # no refill with the buffer
 
 
+def test_a_resume_without_its_buffer_refills_it_as_a_fresh_run_does(e2e, tmp_path):
+    # one threshold: a run resumed without its replay buffer acts randomly for learning_starts (100) steps and updates
+    # only after them, as a fresh run does. td3_frozen (no --save-buffer) resumes at 200 of its 300 steps: no update,
+    # and no exploration noise drawn (the policy never acts in training), so torch's random state ends as it was saved
+    first = e2e("td3_frozen")
+    assert first.returncode == 0, first.describe()
+    shutil.copytree(os.path.join(first.cwd, "runs"), tmp_path / "runs")
+    run_dir = os.path.join(tmp_path, "runs", os.path.basename(first.run_dir()))
+    checkpoint = load(os.path.join(run_dir, "checkpoint.pt"))
+    assert checkpoint["buffer"] is None and checkpoint["global_step"] == 200
+    time.sleep(1.0)  # a new event file name
+    res = run("td3_mlp", ["--resume", os.path.join("runs", os.path.basename(run_dir), "checkpoint.pt")], tmp_path)
+    assert res.returncode == 0 and "Traceback" not in res.stderr, res.describe()
+    assert re.search(r"resumed \S+ at step 200 \(replay buffer empty\)", res.stdout), res.describe()
+    logged = scalars(run_dir)  # the resumed process's event file
+    assert not any(tag.startswith("losses/") for tag in logged), sorted(logged)
+    assert [s for s, _ in logged["eval/episodic_return"]] == [300]
+    model = load(os.path.join(run_dir, "td3_mlp.cleanrl_model"))
+    assert all(torch.equal(model["agent"][k], v) for k, v in checkpoint["agent"].items())
+    assert torch.equal(model["torch_rng"], checkpoint["torch_rng"])
+
+
 @pytest.mark.parametrize("key", ["td3_frozen", "sac", "ppo"])
 def test_eval_checkpoint_mode(e2e, key, tmp_path):
     script = E2E[key][0]

@@ -218,10 +218,72 @@ def test_resumed_args_are_the_checkpoints_but_for_this_machines_fields():
 
 class Writer:
     def __init__(self):
-        self.scalars = []
+        self.scalars, self.calls = [], []
 
     def add_scalar(self, tag, value, step):
         self.scalars.append((tag, value, step))
+
+    def flush(self):
+        self.calls.append("flush")
+
+    def close(self):
+        self.calls.append("close")
+
+
+def test_reached_is_the_iteration_that_reaches_or_passes_a_multiple():
+    # 3 env steps an iteration, every 10: steps 12, 21 and 30 are the first at or past 10, 20 and 30
+    assert [step for step in range(3, 46, 3) if run_utils.reached(step, 10, 3)] == [12, 21, 30, 42]
+    assert [step for step in range(1, 6) if run_utils.reached(step, 2, 1)] == [2, 4]
+    assert not any(run_utils.reached(step, 0, 1) for step in range(1, 100))  # 0: never
+
+
+def test_an_evaluation_is_logged_under_the_eval_tags_and_printed(capsys):
+    writer = Writer()
+    returns, lengths = np.array([10.0, 20.0]), np.array([100.0, 50.0])
+    early = np.array([[1.0, 2.0], [3.0, np.nan]])  # episode 2 ended after one step: its second step is NaN
+    run_utils.write_evaluation(writer, 500, returns, lengths, early)
+    assert writer.scalars == [
+        ("eval/episodic_return", 15.0, 500),
+        ("eval/episodic_length", 75.0, 500),
+        ("eval/early_reward_00", 2.0, 500),
+        ("eval/early_reward_01", 2.0, 500),
+    ]
+    assert capsys.readouterr().out == "eval at step 500: eval/episodic_return 15.00 +- 5.00\n"
+    writer = Writer()  # a task without success: no success tags; one with it: both rates
+    run_utils.write_evaluation(writer, 1, returns, lengths, np.zeros((2, 0)), np.full((2, 2), np.nan))
+    assert [tag for tag, _, _ in writer.scalars] == ["eval/episodic_return", "eval/episodic_length"]
+    writer = Writer()
+    run_utils.write_evaluation(writer, 1, returns, lengths, np.zeros((2, 0)), np.array([[1.0, 0.0], [1.0, 1.0]]))
+    assert writer.scalars[2:] == [("eval/success_once", 1.0, 1), ("eval/success_at_end", 0.5, 1)]
+
+
+def test_the_guards_checkpoint_flushes_the_log_first_and_keeps_the_last_good_one():
+    writer, saved = Writer(), []
+    guard = run_utils.RunGuard("agent.py", last_checkpoint="runs/x/old.pt")
+
+    def save(path, global_step):
+        saved.append((path, global_step, list(writer.calls)))
+
+    net = torch.nn.Linear(2, 2)
+    guard.checkpoint("runs/x/checkpoint.pt", save, 200, writer, net)
+    assert saved == [("runs/x/checkpoint.pt", 200, ["flush"])] and guard.last_checkpoint == "runs/x/checkpoint.pt"
+    with torch.no_grad():
+        net.weight[0, 0] = float("nan")
+    with pytest.raises(SystemExit, match="step 300: non-finite weights weight; .* the last good one: runs/x/checkpoint.pt"):
+        guard.checkpoint("runs/x/checkpoint.pt", save, 300, writer, net)
+    assert len(saved) == 1  # nothing written over the good checkpoint
+
+
+def test_exit_if_requested_closes_the_log_only_after_sigterm(capsys):
+    writer, guard = Writer(), run_utils.RunGuard("agent.py")
+    guard.exit_if_requested("step 1", writer)  # no request: the run goes on
+    assert writer.calls == []
+    os.kill(os.getpid(), signal.SIGTERM)
+    time.sleep(0.01)
+    with pytest.raises(SystemExit) as stop:
+        guard.exit_if_requested("step 2", writer)
+    assert stop.value.code == 143 and writer.calls == ["close"]
+    assert "stopped by SIGTERM at step 2" in capsys.readouterr().err
 
 
 def test_the_log_window_writes_each_statistics_mean_once_per_window():
@@ -243,6 +305,16 @@ def test_the_log_window_writes_each_statistics_mean_once_per_window():
     window.add({"q": torch.tensor(1.0)}, 0.1, 1)
     with pytest.raises(SystemExit, match="step 6: non-finite q = nan"):
         window.write_if_full(writer, 6, sps=1)
+
+
+def test_a_ppo_iteration_is_one_window_of_its_minibatch_updates_even_with_none():
+    writer, window = Writer(), run_utils.LogWindow(1, run_utils.RunGuard("agent.py"))
+    window.add([{"loss": torch.tensor(1.0)}, {"loss": torch.tensor(3.0)}], update_seconds=2.0, env_steps=4)
+    window.write_if_full(writer, 4, sps=7)
+    assert writer.scalars == [("loss", 2.0, 4), ("charts/SPS", 7, 4), ("charts/update_time", 0.5, 4)]
+    window.add([], update_seconds=1.0, env_steps=4)  # an iteration without updates still logs its speed
+    window.write_if_full(writer, 8, sps=7)
+    assert writer.scalars[3:] == [("charts/SPS", 7, 8), ("charts/update_time", 0.25, 8)]
 
 
 def test_the_progress_lines_rate_and_eta_come_from_the_recent_window(monkeypatch, capsys):
