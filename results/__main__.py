@@ -231,8 +231,9 @@ def main(argv=None):
         "latent",
         "how h_t is organised by action cluster, measured in h-space, against an untrained contrast (study 5)",
         "k-NN agreement, silhouette and adjusted mutual information of the action clusters in the space of the final "
-        "hidden states h_t, for each checkpoint and for the first one's agent with fresh weights (td3_gpt-style "
-        "agents; see results/tsne.py's structure)",
+        "hidden states h_t: every checkpoint's backbone and the first one's agent with fresh weights reading the same "
+        "contexts (the first checkpoint's episodes, scored against its action clusters), then each model on its own "
+        "episodes (td3_gpt-style agents; see results/tsne.py's latent_table)",
         episodes=5,
     )
     p.add_argument("--clusters", type=int, default=6, help="k-means clusters of the actions (the t-SNE's colours)")

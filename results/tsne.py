@@ -8,6 +8,10 @@ deterministic episodes with its acting context; forward hooks collect h_t (the o
 Supported: agents shaped like td3_gpt.py and td3_gpt_pomdp.py: a module with `Args`, `make_env(env_id,
 seed, idx, capture_video, run_name)`, `ActorCritic(envs, args)` with `actor_backbone` and `actor`
 submodules, and `evaluate(agent, envs, args, device, seed)`; a checkpoint holding "args" and "agent".
+`python -m results latent` measures the same structure in h-space, not on a picture (structure, latent_table): on
+one set of contexts and labels (the first checkpoint's episodes and action clusters) read by each model's backbone
+and by an untrained one, so that what training added is separated from what the inputs alone give.
+
 Not supported: agents without that shape (the MLP/LSTM baselines have no transformer backbone; an agent
 whose actor is stochastic or whose env layer differs, e.g. ManiSkill3's GPU envs, needs its own adapter).
 """
@@ -94,24 +98,51 @@ def load_agent(checkpoint_path, agent=None, episodes=5, seed=None, tool="t-SNE")
     return module, net, envs, args, seed, path
 
 
-def collect(checkpoint_path, agent=None, episodes=5, seed=None, untrained=False):
+def fresh_agent(module, envs, args):
+    """The agent of a script with fresh weights: its own initialisation under torch seed 0 (the untrained contrast)."""
+    import torch
+
+    torch.manual_seed(0)
+    return module.ActorCritic(envs, args)
+
+
+def clone_inputs(value):
+    """A copy of a forward call's inputs (tensors, tuples of them, NamedTuples such as a Window), detached."""
+    import torch
+
+    if isinstance(value, torch.Tensor):
+        return value.detach().clone()
+    if isinstance(value, tuple) and hasattr(value, "_fields"):
+        return type(value)(*(clone_inputs(v) for v in value))
+    if isinstance(value, (tuple, list)):
+        return type(value)(clone_inputs(v) for v in value)
+    return value
+
+
+def collect(checkpoint_path, agent=None, episodes=5, seed=None, untrained=False, keep_inputs=False):
     """Run `episodes` deterministic eval episodes of a checkpoint; returns h (N, d), actions (N, act_dim), info.
     untrained: the checkpoint's agent with fresh weights (its script's initialisation, torch seed 0) instead of its
-    own, the contrast of a model that learned nothing."""
+    own, the contrast of a model that learned nothing. keep_inputs: info["inputs"] also holds what the actor backbone
+    read at each step (its acting windows), for backbone_hidden."""
     import torch
 
     module, net, envs, args, seed, path = load_agent(checkpoint_path, agent, episodes, seed)
     if untrained:
-        torch.manual_seed(0)
-        net = module.ActorCritic(envs, args)
+        net = fresh_agent(module, envs, args)
     if not (hasattr(net, "actor_backbone") and hasattr(net, "actor")):
         envs.close()
         raise Unsupported(
             f"{module.__file__}: ActorCritic has no actor_backbone/actor: t-SNE supports td3_gpt-style agents only"
         )
-    hidden, actions = [], []
+    hidden, actions, inputs = [], [], []
+
+    def on_backbone(module_, args_, out):
+        hidden.append(out.detach().reshape(-1, out.shape[-1]))
+        if keep_inputs:
+            inputs.append(clone_inputs(args_))
+
     hooks = [
-        net.actor_backbone.register_forward_hook(lambda m, i, out: hidden.append(out.detach().reshape(-1, out.shape[-1]))),
+        net.actor_backbone.register_forward_hook(on_backbone),
         net.actor.register_forward_hook(lambda m, i, out: actions.append(out.detach().reshape(-1, out.shape[-1]))),
     ]
     try:
@@ -131,7 +162,27 @@ def collect(checkpoint_path, agent=None, episodes=5, seed=None, untrained=False)
         "episodes": len(returns),
         "steps": int(np.sum(lengths)),
     }
+    if keep_inputs:
+        info["inputs"] = inputs
     return torch.cat(hidden).numpy(), torch.cat(actions).numpy(), info
+
+
+def backbone_hidden(net, inputs, name="the model"):
+    """h_t of another model's actor backbone on the recorded inputs of collect(keep_inputs=True): the same contexts,
+    read by other weights. A backbone that cannot read them (another context length or observation size) is
+    Unsupported."""
+    import torch
+
+    net.eval()
+    hidden = []
+    try:
+        with torch.no_grad():
+            for step in inputs:
+                out = net.actor_backbone(*step)
+                hidden.append(out.reshape(-1, out.shape[-1]))
+    except (RuntimeError, IndexError, TypeError) as e:
+        raise Unsupported(f"{name}: its actor backbone cannot read the first model's windows ({e})") from e
+    return torch.cat(hidden).numpy()
 
 
 def embed(hidden, max_points=3000, seed=0):
@@ -232,23 +283,50 @@ def structure(hidden, labels, neighbours=10, max_points=3000, seed=0):
 
 
 def latent_table(checkpoints, agent=None, episodes=5, clusters=6, neighbours=10, untrained=True, max_points=3000):
-    """structure() of each checkpoint's h_t, and (untrained) of the first checkpoint's agent with fresh weights; rows."""
-    rows = []
-    runs = [(c, False) for c in checkpoints] + ([(checkpoints[0], True)] if untrained else [])
-    for checkpoint, fresh in runs:
-        hidden, actions, info = collect(checkpoint, agent, episodes, untrained=fresh)
-        rows.append(dict(info, **structure(hidden, action_clusters(actions, clusters), neighbours, max_points)))
+    """structure() of h_t in two views, as rows (each with its "view"):
+
+    "same contexts": every checkpoint's actor backbone and (untrained) the first checkpoint's agent with fresh weights
+        read the contexts of the first checkpoint's episodes, and each h is scored against the first checkpoint's
+        action clusters. Inputs and labels are the same in every row, so the rows differ only in the weights that map a
+        context to h: the contrast that tells what training added to how h is organised by action.
+    "own episodes": each model on its own episodes, against its own actions' clusters. A model's action is a smooth
+        function of its own h, so this is high almost whatever it learned (an untrained policy's near-constant actions
+        even fall into one cluster); shown for reference.
+    A row's return is its model's own deterministic return."""
+    first_hidden, first_actions, first = collect(checkpoints[0], agent, episodes, keep_inputs=True)
+    inputs, labels = first.pop("inputs"), action_clusters(first_actions, clusters)
+    own, same = [(first_hidden, first_actions, first)], [(first_hidden, first)]
+    for checkpoint in checkpoints[1:]:
+        hidden, actions, info = collect(checkpoint, agent, episodes)
+        own.append((hidden, actions, info))
+        _, net, envs, _, _, path = load_agent(checkpoint, agent, episodes=1)
+        envs.close()
+        same.append((backbone_hidden(net, inputs, path), info))
+    if untrained:
+        hidden, actions, info = collect(checkpoints[0], agent, episodes, untrained=True)
+        own.append((hidden, actions, info))
+        module, _, envs, args, _, _ = load_agent(checkpoints[0], agent, episodes=1)
+        net = fresh_agent(module, envs, args)
+        envs.close()
+        same.append((backbone_hidden(net, inputs, info["path"]), info))
+    rows = [
+        dict(info, view="same contexts", steps=first["steps"], **structure(hidden, labels, neighbours, max_points))
+        for hidden, info in same
+    ]
+    for hidden, actions, info in own:
+        own_labels = action_clusters(actions, clusters)
+        rows.append(dict(info, view="own episodes", **structure(hidden, own_labels, neighbours, max_points)))
     return rows
 
 
 def latent_markdown(rows, neighbours=10):
     lines = [
-        f"| model | env | return | steps | action clusters | {neighbours}-NN agreement (chance) | silhouette | AMI |",
-        "|---|---|---|---|---|---|---|---|",
+        f"| model | view | env | return | steps | action clusters | {neighbours}-NN agreement (chance) | silhouette | AMI |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| `{r['path']}` | {r['env_id']} | {r['return']:.1f} | {r['points']} of {r['steps']} | {r['clusters']} | "
-            f"{r['knn_agreement']:.3f} ({r['knn_chance']:.3f}) | {r['silhouette']:.3f} | {r['ami']:.3f} |"
+            f"| `{r['path']}` | {r['view']} | {r['env_id']} | {r['return']:.1f} | {r['points']} of {r['steps']} | "
+            f"{r['clusters']} | {r['knn_agreement']:.3f} ({r['knn_chance']:.3f}) | {r['silhouette']:.3f} | {r['ami']:.3f} |"
         )
     return "\n".join(lines) + "\n"

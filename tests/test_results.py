@@ -388,12 +388,25 @@ def test_latent_structure_measures_on_made_up_points():
 def test_latent_from_a_checkpoint_with_its_untrained_contrast(sweep):
     run_dir = sorted(glob.glob(str(sweep / "runs" / "Pendulum-v1__td3_gpt+sharing=separate__1__*")))[0]
     printed = toolkit("latent", run_dir, "--episodes", "1", "--clusters", "3", "--out", "latent.md", cwd=sweep).stdout
-    rows = [line for line in (sweep / "latent.md").read_text().splitlines() if line.startswith("| `")]
-    assert len(rows) == 2 and "(untrained: fresh weights)" in rows[1] and "(untrained" not in rows[0]
-    assert "| Pendulum-v1 |" in rows[0] and "| 200 of 200 | 3 |" in rows[0] and "wrote latent.md" in printed
-    trained, untrained = tsne.collect(run_dir, episodes=1), tsne.collect(run_dir, episodes=1, untrained=True)
+    rows = [line.split(" | ") for line in (sweep / "latent.md").read_text().splitlines() if line.startswith("| `")]
+    assert [(("untrained" in r[0]), r[1]) for r in rows] == [
+        (False, "same contexts"),
+        (True, "same contexts"),
+        (False, "own episodes"),
+        (True, "own episodes"),
+    ]
+    assert all(r[2] == "Pendulum-v1" and r[4] == "200 of 200" for r in rows) and "wrote latent.md" in printed
+    # same contexts: the trained and the untrained backbone read one set of windows, scored against one set of labels
+    # (the trained model's 3 action clusters), so the chance level is the same; their h differ
+    assert rows[0][5] == rows[1][5] == "3" and rows[0][6].split()[1] == rows[1][6].split()[1]
+    trained, untrained = tsne.collect(run_dir, episodes=1, keep_inputs=True), tsne.collect(run_dir, episodes=1, untrained=True)
     assert trained[0].shape == untrained[0].shape and not np.allclose(trained[0], untrained[0])
     assert np.array_equal(untrained[0], tsne.collect(run_dir, episodes=1, untrained=True)[0])  # fresh weights, seeded
+    # replaying the recorded windows through the same weights gives the h the episodes produced: the windows are whole
+    _, net, envs, _, _, _ = tsne.load_agent(run_dir, episodes=1)
+    envs.close()
+    inputs = trained[2]["inputs"]
+    assert len(inputs) == 200 and np.allclose(tsne.backbone_hidden(net, inputs), trained[0], atol=1e-6)
 
 
 def test_tsne_says_what_it_does_not_support(tmp_path):
