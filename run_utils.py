@@ -51,6 +51,27 @@ def set_up_process(threads):
     )
 
 
+def set_precision(device, tf32):
+    """float32 means float32 unless tf32 (--tf32): TensorFloat-32 (a 10-bit mantissa) in CUDA matmuls and cuDNN
+    convolutions, faster on Ampere and later GPUs. torch's defaults differ by kind (matmuls IEEE float32, cuDNN
+    convolutions TF32), so both are set; a run on a GPU prints the device and the choice. A CPU has no TF32 (nothing
+    that runs there changes)."""
+    precision = "tf32" if tf32 else "ieee"
+    torch.backends.cuda.matmul.fp32_precision = precision
+    torch.backends.cudnn.fp32_precision = precision
+    if device.type == "cuda":
+        choice = "on (--tf32)" if tf32 else "off (float32; --tf32 turns it on)"
+        print(f"CUDA device: {torch.cuda.get_device_name(device)}; TF32 matmuls and convolutions: {choice}")
+
+
+def adam_options(compiled, device):
+    """Adam's implementation for a run: eager, fused (one kernel over all parameters, the fastest eagerly); under
+    --compile, foreach, which torch.compile traces into the update's graph, where it would skip the fused kernel (torch
+    2.13 wraps it in torch.compiler.disable: the step would run eagerly between graphs), and on CUDA capturable (its
+    state on the device, as CUDA graphs need; a CPU refuses it). Each gives the same update up to float rounding."""
+    return dict(fused=not compiled, foreach=compiled, capturable=compiled and device.type == "cuda")
+
+
 def check_memory(needed, buffer_size, num_envs):
     """Stop before any work if the replay buffer cannot fit: numpy allocates it lazily, so it would fail hours in."""
     available = None

@@ -79,11 +79,13 @@ class Args:
     """if toggled, `torch.backends.cudnn.deterministic=False`"""
     cuda: bool = True
     """if toggled, cuda will be enabled by default"""
+    tf32: bool = False
+    """TensorFloat-32 in CUDA matmuls and cuDNN convolutions (10 mantissa bits, not 23; faster on recent GPUs); off: float32"""
     threads: Optional[int] = None
     """torch's CPU threads (None: OMP_NUM_THREADS, else the CPUs this process may use, from affinity mask and cgroup)"""
     # on CUDA the compiled steps are also captured in CUDA graphs (mode reduce-overhead)
     compile: bool = False
-    """torch.compile the updates and acting (CUDA graphs on CUDA): ~1 min at start; CPU td3_gpt update 44-52 ms, eager 39-45"""
+    """torch.compile the updates (Adam step included) and acting, CUDA graphs on CUDA; ~1 min at start; not yet run on a GPU"""
     track: bool = False
     """if toggled, this experiment will be tracked with Weights and Biases"""
     wandb_project_name: str = "transformers-online-rl"
@@ -815,7 +817,7 @@ if __name__ == "__main__":
             args = run_utils.resumed_args(
                 args,
                 checkpoint,
-                machine=("resume", "eval_checkpoint", "threads", "compile"),
+                machine=("resume", "eval_checkpoint", "threads", "compile", "tf32"),
                 evaluation=("eval_episodes", "capture_video", "cuda"),
             )
         obs_dim, act_dim = check_env(args.env_id)
@@ -843,6 +845,7 @@ if __name__ == "__main__":
 
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
     run_utils.set_up_process(args.threads)  # line-buffered output, this process's CPUs as torch threads, no denormals
+    run_utils.set_precision(device, args.tf32)  # float32 unless --tf32; a GPU prints which
 
     # env setup
     envs = gym.vector.SyncVectorEnv(
@@ -877,8 +880,7 @@ if __name__ == "__main__":
         )
         raise SystemExit(0)
 
-    # fused Adam: one kernel over all parameters; CUDA graphs (--compile on CUDA) need its state on the device
-    adam = dict(lr=args.learning_rate, fused=True, capturable=args.compile and device.type == "cuda")
+    adam = dict(lr=args.learning_rate, **run_utils.adam_options(args.compile, device))  # fused; traced under --compile
     q_optimizer = optim.Adam(agent.critic_parameters(), **adam)
     actor_optimizer = optim.Adam(agent.actor_parameters(), **adam)
     critic_step, actor_step = update_critic, update_actor

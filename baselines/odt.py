@@ -114,6 +114,8 @@ class Args:
     """if toggled, `torch.backends.cudnn.deterministic=False`"""
     cuda: bool = True
     """if toggled, cuda will be enabled by default"""
+    tf32: bool = False
+    """TensorFloat-32 in CUDA matmuls and cuDNN convolutions (10 mantissa bits, not 23; faster on recent GPUs); off: float32"""
     threads: Optional[int] = None
     """torch's CPU threads (None: OMP_NUM_THREADS, else the CPUs this process may use, from affinity mask and cgroup)"""
     track: bool = False
@@ -792,7 +794,7 @@ if __name__ == "__main__":
             args = run_utils.resumed_args(
                 args,
                 checkpoint,
-                machine=("resume", "eval_checkpoint", "cuda", "threads"),
+                machine=("resume", "eval_checkpoint", "cuda", "threads", "tf32"),
                 evaluation=("eval_episodes", "capture_video"),
             )
         check_env(args.env_id)
@@ -819,6 +821,7 @@ if __name__ == "__main__":
 
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
     run_utils.set_up_process(args.threads)  # line-buffered output, this process's CPUs as torch threads, no denormals
+    run_utils.set_precision(device, args.tf32)  # float32 unless --tf32; a GPU prints which
 
     # env setup: one env for the online rollouts, one for evaluation with its own seeds
     env = make_env(args.env_id, args.seed, args.capture_video and not args.eval_checkpoint, run_name)

@@ -84,11 +84,13 @@ class Args:
     """if toggled, `torch.backends.cudnn.deterministic=False`"""
     cuda: bool = True
     """if toggled, cuda will be enabled by default"""
+    tf32: bool = False
+    """TensorFloat-32 in CUDA matmuls and cuDNN convolutions (10 mantissa bits, not 23; faster on recent GPUs); off: float32"""
     threads: Optional[int] = None
     """torch's CPU threads (None: OMP_NUM_THREADS, else the CPUs this process may use, from affinity mask and cgroup)"""
     # on CUDA the compiled steps are also captured in CUDA graphs (mode reduce-overhead)
     compile: bool = False
-    """torch.compile the updates and acting (CUDA graphs on CUDA): ~1 min at start; CPU td3_gpt update 44-52 ms, eager 39-45"""
+    """torch.compile the updates (Adam step included) and acting, CUDA graphs on CUDA; ~1 min at start; not yet run on a GPU"""
     track: bool = False
     """if toggled, this experiment will be tracked with Weights and Biases"""
     wandb_project_name: str = "transformers-online-rl"
@@ -750,7 +752,7 @@ if __name__ == "__main__":
             args = run_utils.resumed_args(
                 args,
                 checkpoint,
-                machine=("resume", "eval_checkpoint", "threads", "compile"),
+                machine=("resume", "eval_checkpoint", "threads", "compile", "tf32"),
                 evaluation=("eval_episodes", "capture_video", "cuda"),
             )
         obs_dim, act_dim = check_env(args.env_id)
@@ -768,6 +770,7 @@ if __name__ == "__main__":
 
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
     run_utils.set_up_process(args.threads)  # line-buffered output, this process's CPUs as torch threads, no denormals
+    run_utils.set_precision(device, args.tf32)  # float32 unless --tf32; a GPU prints which
 
     # env setup
     envs = gym.vector.SyncVectorEnv(
@@ -798,14 +801,12 @@ if __name__ == "__main__":
         )
         raise SystemExit(0)
 
-    # fused Adam: one kernel over all parameters; a tensor lr, so --compile's graphs see the annealed rate without
-    # recompiling (CUDA graphs also need the optimizer's state on the device)
+    # Adam fused, traced under --compile; a tensor lr, so the compiled update sees the annealed rate without recompiling
     optimizer = optim.Adam(
         agent.parameters(),
         lr=torch.tensor(args.learning_rate, device=device),
         eps=1e-5,
-        fused=True,
-        capturable=args.compile and device.type == "cuda",
+        **run_utils.adam_options(args.compile, device),
     )
     update_step, act_and_value = update, agent.get_action_and_value
     if args.compile:  # the rollout's acting and the minibatch update; on CUDA each is replayed as a CUDA graph

@@ -359,3 +359,73 @@ def test_a_runs_lines_reach_a_redirected_log_while_it_runs(tmp_path):
     finally:
         proc.kill()
         proc.wait()
+
+
+def test_under_compile_the_adam_step_is_traced_into_the_update_and_matches_the_eager_fused_one(monkeypatch):
+    # td3_gpt's critic update, compiled as --compile compiles it, with the Adam each mode gets (run_utils.adam_options):
+    # the eager run's fused kernel is one torch.compile would skip (torch.compiler.disable), the compiled run's foreach
+    # step is traced; its losses equal the eager fused run's up to float rounding (Adam's normalised early steps make
+    # the weights differ by more than rounding: 6e-4 after 4 updates of lr 1e-3, as eager foreach against eager fused
+    # already does), and after the second update (the first also compiles Adam's state initialisation) it adds no graph
+    import copy
+    from dataclasses import replace
+
+    import gymnasium as gym
+    import torch._inductor.config
+    from torch._dynamo.utils import counters
+
+    import td3_gpt
+
+    monkeypatch.setattr(torch._inductor.config, "fallback_random", True)  # the target noise: eager's random numbers
+
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    assert (
+        run_utils.adam_options(False, cpu)
+        == run_utils.adam_options(False, cuda)
+        == dict(fused=True, foreach=False, capturable=False)
+    )
+    assert run_utils.adam_options(True, cuda) == dict(
+        fused=False, foreach=True, capturable=True
+    )  # CUDA graphs: state on the GPU
+    torch.manual_seed(0)
+    args = replace(td3_gpt.Args(), env_id="Pendulum-v1", d_model=16, n_head=2, d_ff=32, context_len=4, batch_size=8)
+    envs = gym.vector.SyncVectorEnv([td3_gpt.make_env("Pendulum-v1", 0, 0, False, "x")])
+    rb = td3_gpt.SequenceReplayBuffer(500, 1, 3, 1, context_len=4, slicing="cross_episode", masking="none", device="cpu")
+    obs, _ = envs.reset(seed=0)
+    rb.observe(obs)
+    for _ in range(40):
+        action = np.array([envs.single_action_space.sample()])
+        obs, reward, terminated, truncated, infos = envs.step(action)
+        rb.add(action, reward, terminated, truncated, infos.get("final_obs"))
+        rb.observe(obs)
+    low, high = torch.tensor(envs.single_action_space.low), torch.tensor(envs.single_action_space.high)
+    batches = [rb.sample(8) for _ in range(4)]
+    start = td3_gpt.ActorCritic(envs, args)
+    envs.close()
+    losses = {}
+    for compiled in (False, True):
+        agent, target = copy.deepcopy(start), copy.deepcopy(start)
+        torch.manual_seed(1)
+        optimizer = torch.optim.Adam(agent.critic_parameters(), lr=1e-3, **run_utils.adam_options(compiled, cpu))
+        step = td3_gpt.update_critic
+        if compiled:
+            torch._dynamo.reset()
+            counters.clear()
+            step = torch.compile(td3_gpt.update_critic)
+        losses[compiled] = []
+        for k, batch in enumerate(batches):
+            losses[compiled].append(float(step(agent, target, optimizer, batch, args, low, high)["losses/qf_loss"]))
+            if compiled and k == 1:
+                graphs = counters["stats"]["unique_graphs"]
+    breaks = " ".join(counters["graph_break"])
+    assert "_fused_adam" not in breaks and "compiler.disable" not in breaks, breaks
+    assert counters["stats"]["unique_graphs"] == graphs, dict(counters["stats"])
+    assert losses[True] == pytest.approx(losses[False], rel=1e-5)
+    assert losses[True][3] < 0.5 * losses[True][0]  # the steps did update the critic
+
+
+def test_float32_is_float32_unless_tf32_and_a_cpu_run_prints_nothing_of_it(capsys):
+    for tf32, precision in ((True, "tf32"), (False, "ieee")):
+        run_utils.set_precision(torch.device("cpu"), tf32)
+        assert torch.backends.cuda.matmul.fp32_precision == precision and torch.backends.cudnn.fp32_precision == precision
+    assert capsys.readouterr().out == ""  # a GPU run prints its device and the choice
