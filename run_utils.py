@@ -65,11 +65,13 @@ def set_precision(device, tf32):
 
 
 def adam_options(compiled, device):
-    """Adam's implementation for a run: eager, fused (one kernel over all parameters, the fastest eagerly); under
-    --compile, foreach, which torch.compile traces into the update's graph, where it would skip the fused kernel (torch
-    2.13 wraps it in torch.compiler.disable: the step would run eagerly between graphs), and on CUDA capturable (its
-    state on the device, as CUDA graphs need; a CPU refuses it). Each gives the same update up to float rounding."""
-    return dict(fused=not compiled, foreach=compiled, capturable=compiled and device.type == "cuda")
+    """Adam's implementation for a run: fused (one kernel over all parameters, the fastest eagerly), but under --compile
+    on CUDA foreach and capturable (its state on the device), which torch.compile traces into the update's CUDA graph:
+    it would skip the fused kernel (torch 2.13 wraps it in torch.compiler.disable) and run the step eagerly between
+    graphs. On a CPU the fused kernel stays under --compile too: a CPU refuses capturable, and foreach without it takes
+    no tensor learning rate (PPO anneals one). Each gives the same update up to float rounding."""
+    graphs = compiled and device.type == "cuda"
+    return dict(fused=not graphs, foreach=graphs, capturable=graphs)
 
 
 def check_memory(needed, buffer_size, num_envs):

@@ -369,13 +369,21 @@ def check_args(args):
         raise ValueError("--sim-backend physx_cuda needs a CUDA GPU (and --cuda): on a CPU-only machine use physx_cpu")
 
 
-def check_env(env_id, control_mode=None, image_size=64, include_state=True):
-    """The agent needs a Box action space and an 'rgb' camera frame (H, W, C) of uint8 (and a flat 'state' vector)."""
+def check_env(env_id, control_mode=None, image_size=64, include_state=True, sim_backend="physx_cpu"):
+    """The agent needs a Box action space and an 'rgb' camera frame (H, W, C) of uint8 (and a flat 'state' vector). On
+    the GPU simulator the spaces come from a one-env GPU simulator, never a CPU one: SAPIEN cannot move PhysX to the GPU
+    once this process used it on the CPU."""
+    gpu = sim_backend != "physx_cpu"
     try:
-        env = gym_make(env_id, control_mode, image_size, include_state)
+        if gpu:
+            env = ManiSkillBatchedEnvs(env_id, 1, 0, sim_backend, control_mode, image_size, include_state)
+        else:
+            env = gym_make(env_id, control_mode, image_size, include_state)
     except Exception as e:  # e.g. an unknown --control-mode, or no Vulkan device for SAPIEN
         raise ValueError(f"cannot make env {env_id!r} ({type(e).__name__}: {e})".replace("\n", " ")) from None
-    obs_space, act_space = env.observation_space, env.action_space
+    obs_space, act_space = (
+        (env.single_observation_space, env.single_action_space) if gpu else (env.observation_space, env.action_space)
+    )
     env.close()
     if not isinstance(act_space, gym.spaces.Box):
         raise ValueError(f"{env_id} has a {type(act_space).__name__} action space: SAC needs continuous (Box) actions")
@@ -1013,7 +1021,9 @@ if __name__ == "__main__":
                 # evaluate where this command runs: its episodes, envs, simulator, video and device
                 evaluation=("eval_episodes", "num_eval_envs", "sim_backend", "capture_video", "cuda"),
             )
-        frame_shape, state_dim, act_dim = check_env(args.env_id, args.control_mode, args.image_size, args.include_state)
+        frame_shape, state_dim, act_dim = check_env(
+            args.env_id, args.control_mode, args.image_size, args.include_state, args.sim_backend
+        )
         if not args.eval_checkpoint:  # the whole replay buffer must fit before any work (numpy allocates lazily)
             one_step = SequenceReplayBuffer(
                 args.num_envs,

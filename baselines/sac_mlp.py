@@ -344,14 +344,19 @@ def check_args(args):
         raise ValueError("--sim-backend physx_cuda needs a CUDA GPU (and --cuda): on a CPU-only machine use physx_cpu")
 
 
-def check_env(env_id, control_mode=None):
-    """The agent needs a Box action space and a flat Box observation."""
+def check_env(env_id, control_mode=None, sim_backend="physx_cpu"):
+    """The agent needs a Box action space and a flat Box observation. A ManiSkill3 task on the GPU simulator is read
+    from a one-env GPU simulator, never a CPU one: SAPIEN cannot move PhysX to the GPU once this process used it on
+    the CPU."""
+    gpu = is_maniskill(env_id) and sim_backend != "physx_cpu"
     try:
-        env = gym_make(env_id, control_mode)
+        env = ManiSkillBatchedEnvs(env_id, 1, 0, sim_backend, control_mode) if gpu else gym_make(env_id, control_mode)
     except Exception as e:  # e.g. Pusher-v4 needs mujoco<3 under gymnasium 1.x
         hint = "; for Pusher use Pusher-v5" if env_id.startswith("Pusher") else ""
         raise ValueError(f"cannot make env {env_id!r} ({type(e).__name__}: {e}){hint}") from None
-    obs_space, act_space = env.observation_space, env.action_space
+    obs_space, act_space = (
+        (env.single_observation_space, env.single_action_space) if gpu else (env.observation_space, env.action_space)
+    )
     env.close()
     if not isinstance(act_space, gym.spaces.Box):
         raise ValueError(f"{env_id} has a {type(act_space).__name__} action space: SAC needs continuous (Box) actions")
@@ -861,7 +866,7 @@ if __name__ == "__main__":
                 # evaluate where this command runs: its episodes, envs, simulator, video and device
                 evaluation=("eval_episodes", "num_eval_envs", "sim_backend", "capture_video", "cuda"),
             )
-        obs_dim, act_dim = check_env(args.env_id, args.control_mode)
+        obs_dim, act_dim = check_env(args.env_id, args.control_mode, args.sim_backend)
         if not args.eval_checkpoint:  # the whole replay buffer must fit before any work (numpy allocates lazily)
             one_step = SequenceReplayBuffer(
                 args.num_envs,

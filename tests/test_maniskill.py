@@ -324,3 +324,47 @@ def test_pickcube_with_an_end_effector_controller_and_video(maniskill, tmp_path)
     assert [s for s, _ in logged["eval/success_once"]] == [100]
     videos = os.listdir(os.path.join(tmp_path, "videos", os.path.basename(run_dir)))
     assert any(v.endswith(".mp4") for v in videos), videos  # training env 0's first episodes
+
+
+@pytest.mark.parametrize(
+    "script", ["sac_gpt.py", "baselines/sac_mlp.py", "baselines/sac_lstm.py", "sac_gpt_rgb.py", "baselines/sac_cnn.py"]
+)
+def test_a_physx_cuda_run_reads_its_spaces_from_a_gpu_simulator_never_a_cpu_one(script, monkeypatch):
+    # SAPIEN cannot move PhysX to the GPU once the process used it on the CPU, so check_env, which runs before the
+    # envs are made, must not make a physx_cpu env for a physx_cuda run. Both simulators are stood in for by recorders
+    # (no GPU here); physx_cpu runs still read a gymnasium env.
+    import importlib.util
+
+    import gymnasium as gym
+    import numpy as np
+
+    spec = importlib.util.spec_from_file_location("agent_" + os.path.basename(script)[:-3], os.path.join(ROOT, script))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    rgb = "rgb" in script or "cnn" in script
+    obs = (
+        gym.spaces.Dict({"rgb": gym.spaces.Box(0, 255, (8, 8, 3), np.uint8), "state": gym.spaces.Box(-1, 1, (5,))})
+        if rgb
+        else gym.spaces.Box(-1, 1, (5,))
+    )
+    made = []
+
+    class Env:
+        def __init__(self, kind, *args):
+            made.append((kind, args))
+            self.observation_space = self.single_observation_space = obs
+            self.action_space = self.single_action_space = gym.spaces.Box(-1, 1, (2,))
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(module, "ManiSkillBatchedEnvs", lambda *args: Env("batched", *args))
+    monkeypatch.setattr(module, "gym_make", lambda *args, **kwargs: Env("gym_make", *args))
+    if not rgb:
+        monkeypatch.setattr(module, "is_maniskill", lambda env_id: True)
+    extra = (8, True) if rgb else ()
+    dims = module.check_env("PushCube-v1", None, *extra, "physx_cuda")
+    assert [kind for kind, _ in made] == ["batched"] and made[0][1][1:4] == (1, 0, "physx_cuda")  # one GPU env, no CPU one
+    assert dims == (((8, 8, 3), 5, 2) if rgb else (5, 2))
+    made.clear()
+    assert module.check_env("PushCube-v1", None, *extra, "physx_cpu") == dims and [k for k, _ in made] == ["gym_make"]

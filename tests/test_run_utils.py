@@ -362,11 +362,12 @@ def test_a_runs_lines_reach_a_redirected_log_while_it_runs(tmp_path):
 
 
 def test_under_compile_the_adam_step_is_traced_into_the_update_and_matches_the_eager_fused_one(monkeypatch):
-    # td3_gpt's critic update, compiled as --compile compiles it, with the Adam each mode gets (run_utils.adam_options):
-    # the eager run's fused kernel is one torch.compile would skip (torch.compiler.disable), the compiled run's foreach
-    # step is traced; its losses equal the eager fused run's up to float rounding (Adam's normalised early steps make
-    # the weights differ by more than rounding: 6e-4 after 4 updates of lr 1e-3, as eager foreach against eager fused
-    # already does), and after the second update (the first also compiles Adam's state initialisation) it adds no graph
+    # td3_gpt's critic update, compiled as --compile compiles it, with the Adam each mode gets on CUDA
+    # (run_utils.adam_options): the eager run's fused kernel is one torch.compile would skip (torch.compiler.disable),
+    # the compiled run's foreach capturable step is traced; its losses equal the eager fused run's up to float rounding
+    # (Adam's normalised early steps make the weights differ by more than rounding: 6e-4 after 4 updates of lr 1e-3, as
+    # eager foreach against eager fused already does), and after the second update (the first also compiles Adam's
+    # state initialisation) it adds no graph
     import copy
     from dataclasses import replace
 
@@ -379,14 +380,12 @@ def test_under_compile_the_adam_step_is_traced_into_the_update_and_matches_the_e
     monkeypatch.setattr(torch._inductor.config, "fallback_random", True)  # the target noise: eager's random numbers
 
     cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    fused = dict(fused=True, foreach=False, capturable=False)
     assert (
-        run_utils.adam_options(False, cpu)
-        == run_utils.adam_options(False, cuda)
-        == dict(fused=True, foreach=False, capturable=False)
+        run_utils.adam_options(False, cpu) == run_utils.adam_options(False, cuda) == run_utils.adam_options(True, cpu) == fused
     )
-    assert run_utils.adam_options(True, cuda) == dict(
-        fused=False, foreach=True, capturable=True
-    )  # CUDA graphs: state on the GPU
+    traced = run_utils.adam_options(True, cuda)  # its state on the GPU, as CUDA graphs need; traced here on the CPU
+    assert traced == dict(fused=False, foreach=True, capturable=True)
     torch.manual_seed(0)
     args = replace(td3_gpt.Args(), env_id="Pendulum-v1", d_model=16, n_head=2, d_ff=32, context_len=4, batch_size=8)
     envs = gym.vector.SyncVectorEnv([td3_gpt.make_env("Pendulum-v1", 0, 0, False, "x")])
@@ -406,7 +405,7 @@ def test_under_compile_the_adam_step_is_traced_into_the_update_and_matches_the_e
     for compiled in (False, True):
         agent, target = copy.deepcopy(start), copy.deepcopy(start)
         torch.manual_seed(1)
-        optimizer = torch.optim.Adam(agent.critic_parameters(), lr=1e-3, **run_utils.adam_options(compiled, cpu))
+        optimizer = torch.optim.Adam(agent.critic_parameters(), lr=1e-3, **(traced if compiled else fused))
         step = td3_gpt.update_critic
         if compiled:
             torch._dynamo.reset()

@@ -501,8 +501,8 @@ def test_rgb_agent_keeps_sac_gpts_code_where_rgb_needs_no_change():
         code_of(gpt["__main__"]),
         ("obs_dim, act_dim = check_env", "frame_shape, state_dim, act_dim = check_env"),
         (
-            "check_env(args.env_id, args.control_mode)",
-            "check_env(args.env_id, args.control_mode, args.image_size, args.include_state)",
+            "check_env(args.env_id, args.control_mode, args.sim_backend)",
+            "check_env(args.env_id, args.control_mode, args.image_size, args.include_state, args.sim_backend)",
         ),
         (
             "SequenceReplayBuffer(args.num_envs, args.num_envs, obs_dim, act_dim,",

@@ -68,25 +68,26 @@ def test_ppo_compile_runs_end_to_end(tmp_path):
 
 
 def test_gpu_check_script_runs_its_cpu_path(tmp_path):
-    """bench/gpu_check.sh, the prepared GPU check, with a tiny step count and model: every row has a rate."""
-    env = dict(
-        ENV,
-        OUT=str(tmp_path),
-        STEPS="260",
-        STARTS="200",
-        PYTHON=sys.executable,
-        EXTRA="--d-model 16 --n-head 2 --d-ff 16 --head-hidden 16 --batch-size 16 --buffer-size 1000 --threads 1",
-    )
+    """bench/gpu_check.sh, the one GPU check, with tiny models on a CPU: every timed row has a rate, the PPO smoke run
+    passes, the physx_cuda rows say why they were skipped, and the report says it is not a GPU result."""
+    env = dict(ENV, OUT=str(tmp_path), STEPS="260", STARTS="200", TINY="1", ROW_LIMIT="900", PYTHON=sys.executable)
     proc = subprocess.run(
-        ["bash", os.path.join(ROOT, "bench", "gpu_check.sh")], env=env, capture_output=True, text=True, timeout=1200
+        ["bash", os.path.join(ROOT, "bench", "gpu_check.sh")], env=env, capture_output=True, text=True, timeout=3000
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     table = open(tmp_path / "gpu_check.md").read()
-    rows = [line for line in table.splitlines() if line.startswith(("| td3_gpt.py", "| sac_gpt.py"))]
-    assert [tuple(r.split(" | ")[:2]) for r in rows] == [
-        ("| td3_gpt.py", "eager"),
-        ("| td3_gpt.py", "compile"),
-        ("| sac_gpt.py", "eager"),
-        ("| sac_gpt.py", "compile"),
-    ]
-    assert all(float(r.split(" | ")[2]) > 0 for r in rows), table
+    assert table.startswith("# GPU check: CPU (no CUDA): not a GPU result"), table
+    rows = [line.split(" | ") for line in table.splitlines() if line.startswith(("| calibration", "| paper size"))]
+    assert [tuple(r[1:3]) for r in rows] == [
+        ("bench/cleanrl_td3.py", "eager"),
+        ("baselines/td3_mlp.py", "eager"),
+        ("baselines/td3_mlp.py", "compile"),
+        ("td3_gpt.py", "eager"),
+        ("td3_gpt.py", "compile"),
+        ("sac_gpt.py", "eager"),
+        ("sac_gpt.py", "compile"),
+    ], table
+    assert all(r[-1] == "ok |" and float(r[3]) > 0 and float(r[4]) > 0 for r in rows), table
+    assert "| ppo_gpt.py | --compile | ok |" in table
+    assert table.count("| skipped: physx_cuda needs a CUDA device |") == 2, table
+    assert "Command: `STEPS=260 STARTS=200 TINY=1 bash bench/gpu_check.sh`" in table
