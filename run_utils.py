@@ -1,7 +1,8 @@
 """The plumbing every agent shares and no researcher needs to change, in one module (as CleanRL's scripts import
-cleanrl_utils): the process set-up (line-buffered output, torch threads, denormals), the replay-memory check, the
-resume arguments, the finite-value guards and the SIGTERM stop, atomic checkpoint files and their identity-checked
-load, gradient norms, the log window, the evaluation's log lines and the progress line.
+cleanrl_utils): the process set-up (line-buffered output, torch threads, denormals, float32 precision on a GPU), Adam's
+implementation, the replay-memory check, the resume arguments, the finite-value guards and the SIGTERM stop, the loop's
+checkpoint step, atomic checkpoint files and their identity-checked load, gradient norms, the log window, the
+evaluation's log lines and the progress line.
 
 What a researcher changes stays in each agent's own file: Args, check_args, make_env, the networks, the buffer and its
 slicing, the updates, evaluation, what a checkpoint stores, and the loop. Each helper takes what is the agent's own (its
