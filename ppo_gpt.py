@@ -909,7 +909,7 @@ if __name__ == "__main__":
         )
         raise SystemExit(0)
 
-    # Adam fused, traced under --compile; a tensor lr, so the compiled update sees the annealed rate without recompiling
+    # Adam fused, traced under --compile on CUDA; a tensor lr, so a compiled update sees the annealed rate unrecompiled
     optimizer = optim.Adam(
         agent.parameters(),
         lr=torch.tensor(args.learning_rate, device=device),
