@@ -1081,7 +1081,7 @@ if __name__ == "__main__":
         )
         raise SystemExit(0)
 
-    adam = dict(lr=args.learning_rate, **run_utils.adam_options(args.compile, device))  # fused; under --compile on CUDA, traced
+    adam = dict(lr=args.learning_rate, **run_utils.adam_options(args.compile, device))  # traced under --compile on CUDA
     q_optimizer = optim.Adam(agent.critic_parameters(), **adam)
     actor_optimizer = optim.Adam(agent.actor_parameters(), **adam)
     # the entropy coefficient alpha = exp(log_alpha), tuned toward the target entropy -act_dim with --autotune
