@@ -429,6 +429,7 @@ def test_there_is_a_sweep_file_for_each_study():
         "cpu_rq3_masking",
         "cpu_rq1_pendulum_p",
         "cpu_rq1_hopper_p",
+        "cpu_compare_pomdp",
     ):
         assert f"{study}.sh" in names
 
