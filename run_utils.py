@@ -75,24 +75,51 @@ def adam_options(compiled, device):
     return dict(fused=not graphs, foreach=graphs, capturable=graphs)
 
 
-def check_memory(needed, buffer_size, num_envs):
-    """Stop before any work if the replay buffer cannot fit: numpy allocates it lazily, so it would fail hours in."""
-    available = None
+def host_memory():
+    """Bytes of host memory available to this process (a container's or SLURM job's limit where one is set); None where
+    the system does not say."""
     try:
         with open("/proc/meminfo") as f:
             available = next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
-        with open("/sys/fs/cgroup/memory.max") as f:  # a container's or SLURM job's limit, where one is set
+    except (OSError, ValueError, StopIteration):
+        return None
+    try:
+        with open("/sys/fs/cgroup/memory.max") as f:
             limit = f.read().strip()
         with open("/sys/fs/cgroup/memory.current") as f:
-            available = available if limit == "max" else min(available, int(limit) - int(f.read()))
-    except (OSError, ValueError, StopIteration):
-        pass
-    if available is not None and needed > available:
+            return available if limit == "max" else min(available, int(limit) - int(f.read()))
+    except (OSError, ValueError):
+        return available
+
+
+def check_memory(needed, buffer_size, num_envs, cuda=False, to_host=0):
+    """Stop before any work if the replay buffer cannot fit where it lives: the training device's memory (a GPU's free
+    memory, from its driver, where --cuda finds one), else the host's. Its stores are allocated when the run starts, so
+    without this check a run that does not fit fails with an allocator's message. to_host: the bytes of a store that
+    may stay in the host's pinned memory where the GPU cannot hold the whole buffer (the RGB agents' frames); returns
+    whether it must."""
+
+    def refuse(what, needed, available, where):
         fits = max(num_envs, int(buffer_size * available / needed) // num_envs * num_envs)
         raise ValueError(
-            f"--buffer-size {buffer_size} needs {needed / 2**30:.2f} GiB of replay buffer but "
-            f"{available / 2**30:.2f} GiB are available: use --buffer-size {fits} or less"
+            f"--buffer-size {buffer_size} needs {needed / 2**30:.2f} GiB of {what} but "
+            f"{available / 2**30:.2f} GiB of {where} are available: use --buffer-size {fits} or less"
         )
+
+    if cuda and torch.cuda.is_available():
+        free, where = torch.cuda.mem_get_info()[0], f"free memory on {torch.cuda.get_device_name()}"
+        if needed <= free:
+            return False
+        if not to_host or needed - to_host > free:
+            refuse("replay buffer" if not to_host else "replay buffer besides its frames", needed - to_host, free, where)
+        host = host_memory()
+        if host is not None and to_host > host:
+            refuse("frames, on the host beside the GPU", to_host, host, "host memory")
+        return True
+    host = host_memory()
+    if host is not None and needed > host:
+        refuse("replay buffer", needed, host, "host memory")
+    return False
 
 
 def resumed_args(cli_args, checkpoint, machine, evaluation=()):

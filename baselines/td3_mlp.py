@@ -328,6 +328,14 @@ class SequenceReplayBuffer:
     The slot at the write head holds the pending observation, the one the agent is about to act on, so
     acting reads its context with the same code that builds training windows.
 
+    The stream lives in torch tensors on the training device and a window's index arithmetic is torch ops there,
+    so a batch is a few gathers on the device, not a copy from the host. Each token is one row of the stored
+    observations, actions and rewards, row slot * num_envs + env; their last row is zeros, read by a token outside
+    the stream or masked, so a window is one gather per field. The sampled steps come from a numpy generator (a CPU
+    run draws the batches the earlier numpy buffer drew); within_episode's rejection reads a host copy of the episode
+    steps. The final observations sit in a store of their own, a row per ended episode, found through final_row
+    (slot, env) -> row; the store doubles when every row holds a step still stored.
+
     A worked example (tests/test_td3_gpt.py checks it): context 3, one env whose observations are o_n = n + 1,
     actions a_n = 100 + o_n and the reward of a_n 200 + o_n; episode A is steps 0-1 (terminated at 1), B steps 2-4
     (truncated at 4); the final observation of an episode that ends at step n is 300 + o_n. Tokens are
@@ -347,48 +355,82 @@ class SequenceReplayBuffer:
     def __init__(self, buffer_size, num_envs, obs_dim, act_dim, *, context_len, slicing, masking, device, seed=0):
         self.capacity = buffer_size // num_envs  # steps per env
         self.num_envs, self.context_len, self.slicing, self.masking = num_envs, context_len, slicing, masking
-        self.device = device
+        self.device = torch.device(device)
         L, E = self.capacity, num_envs
-        self.obs = np.zeros((L, E, obs_dim), dtype=np.float32)
-        self.actions = np.zeros((L, E, act_dim), dtype=np.float32)
-        self.rewards = np.zeros((L, E), dtype=np.float32)
-        self.terminations = np.zeros((L, E), dtype=bool)
-        self.truncations = np.zeros((L, E), dtype=bool)
-        self.episode_step = np.zeros((L, E), dtype=np.int32)  # 0 at an episode's first step
-        self.final_obs = {}  # (slot, env) -> final observation of the episode that ended at that step
+        self.zero_row = L * E  # the last row of each token store: zeros
+        self.obs_rows = torch.zeros((L * E + 1, obs_dim), device=self.device)
+        self.action_rows = torch.zeros((L * E + 1, act_dim), device=self.device)
+        self.reward_rows = torch.zeros(L * E + 1, device=self.device)
+        self.obs = self.obs_rows[:-1].view(L, E, obs_dim)  # the same stores by (slot, env)
+        self.actions = self.action_rows[:-1].view(L, E, act_dim)
+        self.rewards = self.reward_rows[:-1].view(L, E)
+        self.terminations = torch.zeros((L, E), dtype=torch.bool, device=self.device)
+        self.truncations = torch.zeros((L, E), dtype=torch.bool, device=self.device)
+        self.episode_step = torch.zeros((L, E), dtype=torch.int32, device=self.device)  # 0 at an episode's first step
+        self.host_episode_step = np.zeros((L, E), dtype=np.int32)  # its copy, for sampling on the host
+        self.final_row = torch.full((L, E), -1, dtype=torch.int32, device=self.device)  # -1: no episode ended there
+        self.final_obs = torch.zeros((E, obs_dim), device=self.device)  # the store of final observations
+        self.final_step = np.full(E, -1)  # the step each row's episode ended at (-1: never written)
+        self.next_final = 0  # the row to write next: rows are written in turn, the oldest first
         self.t = 0  # completed steps per env; step t is the pending one
         self.pending_episode_step = np.zeros(E, dtype=np.int32)
         self.rng = np.random.default_rng(seed)
+        self.positions = torch.arange(context_len, device=self.device)
+        self.envs = torch.arange(E, device=self.device)[:, None]
 
     def observe(self, obs):
         """Write the observations the envs are about to act on (step t) into the head slot."""
         slot = self.t % self.capacity
-        self.obs[slot] = obs
-        self.episode_step[slot] = self.pending_episode_step
-        for env in range(self.num_envs):
-            self.final_obs.pop((slot, env), None)
+        self.obs[slot] = torch.as_tensor(obs, dtype=torch.float32)
+        self.episode_step[slot] = torch.from_numpy(self.pending_episode_step)
+        self.host_episode_step[slot] = self.pending_episode_step
+        self.final_row[slot] = -1  # the final observations of the step overwritten leave with it
 
     def add(self, actions, rewards, terminations, truncations, final_obs):
         """Complete step t; final_obs[env] is read only where that env's episode ended."""
         slot = self.t % self.capacity
-        self.actions[slot] = actions
-        self.rewards[slot] = rewards
-        self.terminations[slot] = terminations
-        self.truncations[slot] = truncations
+        self.actions[slot] = torch.as_tensor(np.asarray(actions), dtype=torch.float32)
+        self.rewards[slot] = torch.as_tensor(np.asarray(rewards), dtype=torch.float32)
+        self.terminations[slot] = torch.as_tensor(np.asarray(terminations))
+        self.truncations[slot] = torch.as_tensor(np.asarray(truncations))
         done = np.logical_or(terminations, truncations)
-        for env in np.flatnonzero(done):
-            self.final_obs[(slot, env)] = np.array(final_obs[env], dtype=np.float32)
-        self.pending_episode_step = np.where(done, 0, self.episode_step[slot] + 1).astype(np.int32)
+        ended = np.flatnonzero(done)
+        if len(ended):
+            rows = self._final_rows(ended, self.t)
+            self.final_obs[rows] = torch.as_tensor(np.stack([final_obs[env] for env in ended]), dtype=torch.float32)
+            self.final_row[slot, torch.as_tensor(ended, device=self.device)] = rows
+        self.pending_episode_step = np.where(done, 0, self.pending_episode_step + 1).astype(np.int32)
         self.t += 1
+
+    def _final_rows(self, envs, step):
+        """Rows of the store of final observations for the episodes of envs (numpy) that ended at step. Rows are written
+        in turn, the oldest first; where the next one still holds a stored step's, the store doubles (_grow_finals)."""
+        rows = []
+        for _ in envs:
+            written = self.final_step[self.next_final]
+            if written >= 0 and written > step - self.capacity:
+                self.next_final = len(self.final_step)
+                self.final_step = np.concatenate([self.final_step, np.full(len(self.final_step), -1)])
+                self._grow_finals()
+            rows.append(self.next_final)
+            self.final_step[self.next_final] = step
+            self.next_final = (self.next_final + 1) % len(self.final_step)
+        return torch.tensor(rows, dtype=torch.int32, device=self.device)
+
+    def _grow_finals(self):
+        self.final_obs = torch.cat([self.final_obs, torch.zeros_like(self.final_obs)])
 
     def end_episodes(self):
         """End every env's episode at the last complete step, as truncated, with the pending observation as its
         final one: for a resumed run, whose envs start new episodes outside the stored stream."""
         last, head = (self.t - 1) % self.capacity, self.t % self.capacity
-        for env in range(self.num_envs):
-            if self.t > 0 and not (self.terminations[last, env] or self.truncations[last, env]):
-                self.truncations[last, env] = True
-                self.final_obs[(last, env)] = self.obs[head, env].copy()
+        if self.t > 0:
+            running = np.flatnonzero(~(self.terminations[last] | self.truncations[last]).cpu().numpy())
+            if len(running):
+                rows, envs = self._final_rows(running, self.t - 1), torch.as_tensor(running, device=self.device)
+                self.truncations[last, envs] = True
+                self.final_obs[rows] = self.obs[head, envs]
+                self.final_row[last, envs] = rows
         self.pending_episode_step[:] = 0
 
     def oldest(self):
@@ -396,98 +438,106 @@ class SequenceReplayBuffer:
         return max(0, self.t - self.capacity + 1)
 
     def nbytes(self):
-        """Bytes of the stored arrays once every slot is written (numpy allocates them as they are)."""
-        return sum(
-            a.nbytes for a in (self.obs, self.actions, self.rewards, self.terminations, self.truncations, self.episode_step)
-        )
+        """Bytes of the stored arrays (on the training device), the final observations' row index included."""
+        stored = (self.obs, self.actions, self.rewards, self.terminations, self.truncations, self.episode_step, self.final_row)
+        return sum(a.element_size() * a.nelement() for a in stored)
 
     def bytes_per_transition(self):
         row = self.nbytes() / (self.capacity * self.num_envs)
-        finals = sum(v.nbytes for v in self.final_obs.values())
+        finals = int((self.final_row >= 0).sum()) * self.final_obs.shape[1] * self.final_obs.element_size()
         stored = max(1, (self.t - self.oldest()) * self.num_envs)
         return row + finals / stored
 
-    def _tokens(self, n, env, episode_start, shifted):
-        """The tokens (o_n, a_{n-1}, r_n) of stream steps n (B, W) of envs env (B, 1), in windows of the episodes that
-        began at episode_start (B, 1); a step outside the stored stream is all zeros.
+    @staticmethod
+    def _take(rows, index):
+        """rows[index]: the rows (along dim 0) of a store at an index of any shape, as one index_select, a few times
+        faster on a CPU than indexing."""
+        return rows.index_select(0, index.reshape(-1)).view(*index.shape, *rows.shape[1:])
 
-        shifted: a next-step window, in which the step after its episode's last one holds that episode's final
-        observation.
-        """
-        L = self.capacity
-        stored = (n >= 0) & (n <= self.t)  # (B, W); step t is the pending observation
-        slot, prev_slot = n % L, (n - 1) % L
-        obs = np.where(stored[..., None], self.obs[slot, env], 0.0)
-        # in a shifted window, step n is the final observation of the window's episode where step n - 1 is a complete
-        # step of that episode and ended it
-        prev_complete = (n - 1 >= 0) & (n - 1 < self.t)
-        prev_in_episode = prev_complete & (n - 1 - self.episode_step[prev_slot, env] == episode_start)
-        prev_done = self.terminations[prev_slot, env] | self.truncations[prev_slot, env]
-        is_final = shifted & prev_in_episode & prev_done
-        for b, w in zip(*np.nonzero(is_final)):
-            obs[b, w] = self.final_obs[(slot[b, w] - 1) % L, env[b, 0]]
-        has_prev = is_final | (stored & (self.episode_step[slot, env] > 0))  # a_{n-1}, r_n exist in n's episode
-        prev_actions = np.where(has_prev[..., None], self.actions[prev_slot, env], 0.0)
-        prev_rewards = np.where(has_prev, self.rewards[prev_slot, env], 0.0)
-        earlier = n < episode_start  # tokens of earlier episodes (cross-episode slicing only)
-        if self.masking != "none":
-            fill = 0.0 if self.masking == "zeros" else self.obs[episode_start % L, env]  # first_obs
-            obs = np.where(earlier[..., None], fill, obs)
-            prev_actions = np.where(earlier[..., None], 0.0, prev_actions)
-            prev_rewards = np.where(earlier, 0.0, prev_rewards)
-        return Window(
-            *(torch.as_tensor(x, dtype=torch.float32, device=self.device) for x in (obs, prev_actions, prev_rewards))
-        )
+    def _token_rows(self, n, env, episode_start):
+        """Which rows of the stores the tokens (o_n, a_{n-1}, r_n) of stream steps n (B, M) of envs env (B, 1) read, in
+        windows of the episodes that began at episode_start (B, 1), and those of the next-step windows (steps n + 1).
+        A step outside the stored stream, or masked, reads the zero row. Returns
+        obs (B, M + 1): the observation rows of steps n and of the step after them (the windows share M steps);
+        prev, next_prev (B, M): the rows of a_{n-1} and r_n in the window and in the next window;
+        is_final (B, M): where a next window's step holds the final observation of the window's episode (step n - 1 is a
+        complete step of that episode and ended it); a window holds at most one, its episode's;
+        final (B, 1): that final observation's row in its store (any row where the window holds none)."""
+        L, E, take = self.capacity, self.num_envs, self._take
+        m = torch.cat([n, n[:, -1:] + 1], dim=1)  # (B, M + 1)
+        row, prev_row = (m % L) * E + env, ((m - 1) % L) * E + env
+        stored = (m >= 0) & (m <= self.t)  # step t is the pending observation
+        episode_step = self.episode_step.view(-1)
+        obs = torch.where(stored, row, self.zero_row)
+        prev = torch.where(stored & (take(episode_step, row) > 0), prev_row, self.zero_row)  # a_{n-1}, r_n in n's episode
+        if self.masking != "none":  # tokens of earlier episodes (cross-episode slicing only)
+            earlier = m < episode_start
+            fill = self.zero_row if self.masking == "zeros" else (episode_start % L) * E + env  # first_obs
+            obs = torch.where(earlier, fill, obs)
+            prev = torch.where(earlier, self.zero_row, prev)
+        step, prev_row = m[:, 1:], prev_row[:, 1:]  # the next window's steps, and the rows of the steps before them
+        prev_complete = (step - 1 >= 0) & (step - 1 < self.t)
+        prev_in_episode = prev_complete & (step - 1 - take(episode_step, prev_row) == episode_start)
+        is_final = prev_in_episode & (take(self.terminations.view(-1), prev_row) | take(self.truncations.view(-1), prev_row))
+        final = take(self.final_row.view(-1), prev_row) % len(self.final_step)  # -1 (none) reads the last row, unused
+        final = final.gather(1, is_final.to(torch.uint8).argmax(1, keepdim=True))
+        return obs, prev[:, :-1], torch.where(is_final, prev_row, prev[:, 1:]), is_final, final
+
+    def _windows(self, n, env, episode_start):
+        """The windows of stream steps n (B, M) of envs env (B, 1) in the episodes that began at episode_start (B, 1),
+        and the next-step windows (steps n + 1), from one gather of their M + 1 observations (_token_rows)."""
+        take = self._take
+        obs, prev, next_prev, is_final, final = self._token_rows(n, env, episode_start)
+        obs = take(self.obs_rows, obs)
+        next_obs = torch.where(is_final[..., None], take(self.final_obs, final), obs[:, 1:])
+        window = Window(obs[:, :-1], take(self.action_rows, prev), take(self.reward_rows, prev))
+        return window, Window(next_obs, take(self.action_rows, next_prev), take(self.reward_rows, next_prev))
 
     def _window_starts(self, steps, env):
         """For steps (B, 1) of envs (B, 1): the first stream step of the window that trains (or acts at) each step, and
         the first step of its episode."""
-        episode_start = steps - self.episode_step[steps % self.capacity, env]
+        episode_start = steps - self._take(self.episode_step.view(-1), (steps % self.capacity) * self.num_envs + env)
         if self.slicing == "cross_episode":
             first = steps - self.context_len + 1
         else:  # within the episode: the policy acts on the steps seen so far
-            first = np.maximum(episode_start, steps - self.context_len + 1)
+            first = torch.maximum(episode_start, steps - self.context_len + 1)
         return first, episode_start
 
     def acting_window(self):
         """The context of the pending step of every env, and the position to read: the same rule as training."""
-        steps = np.full((self.num_envs, 1), self.t)
-        env = np.arange(self.num_envs)[:, None]
-        first, episode_start = self._window_starts(steps, env)
-        n = first + np.arange(self.context_len)
-        read_step = torch.as_tensor((steps - first)[:, 0], device=self.device)
-        return self._tokens(n, env, episode_start, shifted=False), read_step
+        steps = torch.full((self.num_envs, 1), self.t, device=self.device)
+        first, episode_start = self._window_starts(steps, self.envs)
+        window, _ = self._windows(first + self.positions, self.envs, episode_start)
+        return window, (steps - first)[:, 0]
 
     def gather(self, steps, env):
         """The training batch of steps (B,) of envs (B,): windows, next-step windows, targets and loss mask."""
-        steps, env = steps[:, None], env[:, None]  # (B, 1)
-        M, L = self.context_len, self.capacity
+        steps, env = (torch.as_tensor(x, device=self.device)[:, None] for x in (steps, env))  # (B, 1)
+        L, E, take = self.capacity, self.num_envs, self._take
+        episode_step = self.episode_step.view(-1)
         if self.slicing == "every_token":  # the window starting at each step: a loss at each of its steps
-            episode_start = steps - self.episode_step[steps % L, env]
-            n = steps + np.arange(M)  # (B, M) stream steps of the windows
+            episode_start = steps - take(episode_step, (steps % L) * E + env)
+            n = steps + self.positions  # (B, M) stream steps of the windows
             trained = n  # (B, K = M)
-            loss_mask = (n < self.t) & (n - self.episode_step[n % L, env] == episode_start)  # none past the episode
+            loss_mask = (n < self.t) & (n - take(episode_step, (n % L) * E + env) == episode_start)  # none past the end
             read_step = None
         else:  # the window ending at each step: a loss at that step only
             first, episode_start = self._window_starts(steps, env)
-            n = first + np.arange(M)  # (B, M)
+            n = first + self.positions  # (B, M)
             trained = steps  # (B, K = 1)
-            loss_mask = np.ones_like(steps, dtype=bool)
-            read_step = torch.as_tensor((steps - first)[:, 0], device=self.device)
-        slot = trained % L
-
-        def tensor(x):  # x (B, K, ...) of the trained steps, zero where no loss is taken: no stale ring slot reaches a batch
-            keep = loss_mask.reshape(loss_mask.shape + (1,) * (x.ndim - 2))
-            return torch.as_tensor(np.where(keep, x, 0), dtype=torch.float32, device=self.device)
-
+            loss_mask = torch.ones_like(steps, dtype=torch.bool)
+            read_step = (steps - first)[:, 0]
+        # the trained steps' rows, the zero row where no loss is taken: no stale ring slot reaches a batch
+        row = torch.where(loss_mask, (trained % L) * E + env, self.zero_row)
+        window, next_window = self._windows(n, env, episode_start)
         return SequenceBatch(
-            window=self._tokens(n, env, episode_start, shifted=False),
-            next_window=self._tokens(n + 1, env, episode_start, shifted=True),
+            window=window,
+            next_window=next_window,
             read_step=read_step,
-            actions=tensor(self.actions[slot, env]),
-            rewards=tensor(self.rewards[slot, env]),
-            terminations=tensor(self.terminations[slot, env]),
-            loss_mask=tensor(loss_mask),
+            actions=take(self.action_rows, row),
+            rewards=take(self.reward_rows, row),
+            terminations=(take(self.terminations.view(-1), row.clamp(max=L * E - 1)) & loss_mask).float(),
+            loss_mask=loss_mask.float(),
         )
 
     def sample(self, batch_size):
@@ -500,7 +550,7 @@ class SequenceReplayBuffer:
         for _ in range(1000):
             s, e = self.rng.integers(lo, hi, size=batch_size), self.rng.integers(self.num_envs, size=batch_size)
             if self.slicing == "within_episode":
-                keep = self.episode_step[s % self.capacity, e] >= self.context_len - 1
+                keep = self.host_episode_step[s % self.capacity, e] >= self.context_len - 1
                 s, e = s[keep], e[keep]
             steps, env = np.concatenate([steps, s]), np.concatenate([env, e])
             if len(steps) >= batch_size:
@@ -512,30 +562,51 @@ class SequenceReplayBuffer:
 
     def state_dict(self):
         # only the slots written so far (steps 0..t, the pending one included): a checkpoint holds the run's steps,
-        # not the zeros of a capacity that is sized for 1M-step runs
+        # not the zeros of a capacity that is sized for 1M-step runs; on the CPU, whatever device the buffer is on
         n = min(self.t + 1, self.capacity)
-        keys = sorted(self.final_obs)
+        held = self.final_row >= 0
+
+        def cpu(x):  # a copy: a view would save its whole storage, and a CPU buffer's slots go on changing
+            return x.to("cpu", copy=True)
+
         return {
-            "obs": torch.from_numpy(self.obs[:n]),
-            "actions": torch.from_numpy(self.actions[:n]),
-            "rewards": torch.from_numpy(self.rewards[:n]),
-            "terminations": torch.from_numpy(self.terminations[:n]),
-            "truncations": torch.from_numpy(self.truncations[:n]),
-            "episode_step": torch.from_numpy(self.episode_step[:n]),
-            "final_keys": torch.tensor(keys, dtype=torch.int64).reshape(-1, 2),
-            "final_obs": torch.from_numpy(np.stack([self.final_obs[k] for k in keys]) if keys else self.obs[:0, 0]),
+            "obs": cpu(self.obs[:n]),
+            "actions": cpu(self.actions[:n]),
+            "rewards": cpu(self.rewards[:n]),
+            "terminations": cpu(self.terminations[:n]),
+            "truncations": cpu(self.truncations[:n]),
+            "episode_step": cpu(self.episode_step[:n]),
+            "final_keys": cpu(held.nonzero()),  # (slot, env) in order, one row per final observation
+            "final_obs": cpu(self.final_obs[self.final_row[held]]),
             "t": self.t,
-            "pending_episode_step": torch.from_numpy(self.pending_episode_step),
+            "pending_episode_step": torch.from_numpy(self.pending_episode_step.copy()),
             "rng": self.rng.bit_generator.state,
         }
 
     def load_state_dict(self, state):
-        for name in ("obs", "actions", "rewards", "terminations", "truncations", "episode_step", "pending_episode_step"):
-            getattr(self, name)[: len(state[name])] = state[name].numpy()  # the rest stay unwritten (zeros)
-        keys = [tuple(k) for k in state["final_keys"].tolist()]
-        self.final_obs = {k: v for k, v in zip(keys, state["final_obs"].numpy())}
-        self.t = state["t"]
+        for name in ("obs", "actions", "rewards", "terminations", "truncations", "episode_step"):
+            getattr(self, name)[: len(state[name])] = state[name].to(self.device)  # the rest stay unwritten (zeros)
+        order = self._restore_final_rows(state)
+        self.final_obs = torch.zeros((len(self.final_step), self.final_obs.shape[1]), device=self.device)
+        self.final_obs[: len(order)] = state["final_obs"][order].to(self.device)
         self.rng.bit_generator.state = state["rng"]
+
+    def _restore_final_rows(self, state):
+        """The host state and the final-observation rows of a checkpoint; returns the order of its final observations
+        in the new store: the order the episodes ended, the oldest first, as rows are written in turn."""
+        self.host_episode_step[: len(state["episode_step"])] = state["episode_step"].numpy()
+        self.pending_episode_step[:] = state["pending_episode_step"].numpy()
+        self.t = state["t"]
+        slots, envs = state["final_keys"].numpy().T
+        steps = self.t - 1 - (self.t - 1 - slots) % self.capacity  # the last step stored in each slot
+        order = np.argsort(steps, kind="stable")
+        self.final_step = np.full(max(len(order), self.num_envs), -1)
+        self.final_step[: len(order)] = steps[order]
+        self.next_final = len(order) % len(self.final_step)
+        self.final_row.fill_(-1)
+        slots, envs = (torch.as_tensor(x[order], device=self.device) for x in (slots, envs))
+        self.final_row[slots, envs] = torch.arange(len(order), dtype=torch.int32, device=self.device)
+        return torch.from_numpy(order)
 
 
 @torch.no_grad()
@@ -686,7 +757,7 @@ if __name__ == "__main__":
                 evaluation=("eval_episodes", "capture_video", "cuda"),
             )
         obs_dim, act_dim = check_env(args.env_id)
-        if not args.eval_checkpoint:  # the whole replay buffer must fit before any work (numpy allocates lazily)
+        if not args.eval_checkpoint:  # the whole replay buffer must fit where it lives (a GPU with --cuda), before any work
             one_step = SequenceReplayBuffer(
                 args.num_envs,
                 args.num_envs,
@@ -697,7 +768,8 @@ if __name__ == "__main__":
                 masking=MASKING,
                 device="cpu",
             ).nbytes()  # a slot of every env
-            run_utils.check_memory(one_step * (args.buffer_size // args.num_envs), args.buffer_size, args.num_envs)
+            needed = one_step * (args.buffer_size // args.num_envs)
+            run_utils.check_memory(needed, args.buffer_size, args.num_envs, cuda=args.cuda)
     except ValueError as e:
         raise SystemExit(f"{SCRIPT}: error: {e}")
     run_name = checkpoint["run_name"] if args.resume else f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"

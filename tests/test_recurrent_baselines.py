@@ -330,16 +330,17 @@ def test_masked_steps_hide_earlier_episodes_from_the_lstm(masking):
     checked = 0
     for t in range(args.context_len, rb.t):
         for env in range(2):
-            start = t - rb.episode_step[t, env]
+            start = t - int(rb.episode_step[t, env])
             if start <= t - args.context_len + 1:
                 continue  # the window lies inside one episode
             other = copy.deepcopy(rb)  # the same stream, with other contents before the episode's start
-            rng = np.random.default_rng(t)
-            other.obs[:start, env] = rng.normal(size=other.obs[:start, env].shape)
-            other.actions[:start, env] = rng.normal(size=other.actions[:start, env].shape)
-            other.rewards[:start, env] = rng.normal(size=start)
-            for key in [k for k in other.final_obs if k[1] == env and k[0] < start]:
-                other.final_obs[key] = rng.normal(size=3).astype(np.float32)
+            gen = torch.Generator().manual_seed(t)
+            other.obs[:start, env] = torch.randn(other.obs[:start, env].shape, generator=gen)
+            other.actions[:start, env] = torch.randn(other.actions[:start, env].shape, generator=gen)
+            other.rewards[:start, env] = torch.randn(start, generator=gen)
+            rows = other.final_row[:start, env]  # the final observations of the earlier episodes
+            rows = rows[rows >= 0]
+            other.final_obs[rows] = torch.randn((len(rows), 3), generator=gen)
             with torch.no_grad():
                 ours = rb.gather(np.array([t]), np.array([env]))
                 theirs = other.gather(np.array([t]), np.array([env]))

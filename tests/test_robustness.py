@@ -232,14 +232,14 @@ def test_files_that_are_not_this_scripts_checkpoints_fail_in_one_line(checkpoint
 
 def test_a_replay_buffer_that_cannot_fit_is_refused_before_any_env(tmp_path):
     line = one_error_line(run([*TINY, "--buffer-size", str(10**12)], tmp_path))
-    assert "--buffer-size 1000000000000 needs" in line and "GiB are available: use --buffer-size" in line, line
+    assert "--buffer-size 1000000000000 needs" in line and "GiB of host memory are available: use --buffer-size" in line, line
     fits = int(line.rsplit("--buffer-size ", 1)[1].split()[0])
     assert 0 < fits < 10**12
     assert not (tmp_path / "runs").exists()
     rb = td3_gpt.SequenceReplayBuffer(
         1000, 2, 17, 6, context_len=10, slicing="cross_episode", masking="first_obs", device="cpu"
     )
-    assert rb.nbytes() == 500 * 2 * (17 * 4 + 6 * 4 + 4 + 1 + 1 + 4)
+    assert rb.nbytes() == 500 * 2 * (17 * 4 + 6 * 4 + 4 + 1 + 1 + 4 + 4)  # ..., episode step, final-observation row
 
 
 # ------------------------------------------------------------------------------------------- a real kill -9

@@ -294,9 +294,11 @@ def test_frames_are_stored_once_as_uint8_and_bytes_per_transition():
     rb = sac_gpt_rgb.SequenceReplayBuffer(
         L, 1, (H, H, 3), S, A, context_len=10, slicing="cross_episode", masking="first_obs", device="cpu"
     )
-    assert rb.frames.dtype == np.uint8 and rb.frames.shape == (L, 1, H, H, 3)
-    arrays = [v for v in vars(rb).values() if isinstance(v, np.ndarray) and v.shape[:1] == (L,)]
-    assert sum(a.nbytes for a in arrays) == L * (H * H * 3 + 4 * (S + A + 1) + 6)  # terminated, truncated, step index
+    assert rb.frames.dtype == torch.uint8 and rb.frames.shape == (L, 1, H, H, 3)
+    # the stores of the stream, one row per step: frames, state, action, reward (the last row, zeros, aside)
+    stores = [v for v in vars(rb).values() if isinstance(v, torch.Tensor) and v.shape[:1] == (L + 1,)]
+    assert sum(a.element_size() * a[:L].nelement() for a in stores) == L * (H * H * 3 + 4 * (S + A + 1))
+    assert rb.nbytes() == L * (H * H * 3 + 4 * (S + A + 1) + 10)  # terminated, truncated, step index, final row
     rng = np.random.default_rng(0)
     rb.observe(random_obs(rng, 1, H, S))
     for n in range(200):  # 50-step episodes that end by truncation, as ManiSkill3's
@@ -304,9 +306,9 @@ def test_frames_are_stored_once_as_uint8_and_bytes_per_transition():
         final = random_obs(rng, 1, H, S)
         rb.add(np.zeros((1, A)), np.zeros(1), np.array([False]), end, np.array([{k: v[0] for k, v in final.items()}]))
         rb.observe(random_obs(rng, 1, H, S))
-    row = H * H * 3 + 4 * (S + A + 1) + 6
+    row = H * H * 3 + 4 * (S + A + 1) + 10
     finals = 4 * (H * H * 3 + 4 * S)  # four ended episodes, one final frame and state each
-    assert len(rb.final_obs) == 4
+    assert int((rb.final_row >= 0).sum()) == 4 and len(rb.final_frames) <= 8
     assert rb.bytes_per_transition() == pytest.approx(row + finals / 200)
     assert rb.bytes_per_transition() < 1.03 * (H * H * 3 + 4 * (S + A + 1))
     batch = rb.sample(4)
@@ -362,8 +364,8 @@ def test_the_cnn_baseline_acts_on_the_one_step_of_the_training_window():
         assert all(torch.equal(a, b) for a, b in zip(window, batch.window))
         for e in range(2):  # the next-step window: o_{t+1}, or the final frame where the episode ended at t
             ended = rb.terminations[t, e] or rb.truncations[t, e]
-            expected = rb.final_obs[(t, e)][0] if ended else rb.frames[t + 1, e]
-            assert np.array_equal(batch.next_window.frames[e, 0].numpy(), expected), (t, e)
+            expected = rb.final_frames[int(rb.final_row[t, e])] if ended else rb.frames[t + 1, e]
+            assert torch.equal(batch.next_window.frames[e, 0], expected), (t, e)
         with torch.no_grad():
             h = agent.actor_backbone(window, read_step)
             assert h.shape == (2, 1, 16 + 5)
@@ -513,6 +515,19 @@ def test_rgb_agent_keeps_sac_gpts_code_where_rgb_needs_no_change():
             "args.buffer_size, args.num_envs, frame_shape, state_dim, act_dim,",
         ),
         ("(each observation stored once)", "(each frame stored once, as uint8)"),  # a printed string: code
+        # the frames' store may stay on the host beside a GPU too small for the whole buffer
+        ("device='cpu').nbytes()", "device='cpu')"),
+        (
+            "needed = one_step * (args.buffer_size // args.num_envs)",
+            "needed = one_step.nbytes() * (args.buffer_size // args.num_envs)\n"
+            + " " * 12  # the statement's indentation in the unparsed code: __main__, try, if
+            + "frames = one_step.frames.nelement() * (args.buffer_size // args.num_envs)",
+        ),
+        (
+            "run_utils.check_memory(needed, args.buffer_size, args.num_envs, cuda=args.cuda)",
+            "frames_on_host = run_utils.check_memory(needed, args.buffer_size, args.num_envs, cuda=args.cuda, to_host=frames)",
+        ),
+        ("device=device, seed=args.seed)", "device=device, seed=args.seed, frames_on_host=frames_on_host)"),
         ("run_utils.nonfinite_env_output(", "nonfinite_env_output("),
     )
     assert code_of(rgb["__main__"]) == code_of(main)

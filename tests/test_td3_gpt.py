@@ -18,24 +18,29 @@ import td3_gpt  # noqa: E402
 M = 3  # context length of the hand-written windows
 
 
-def stream_buffer(slicing, masking, capacity=100):
+def stream_buffer(slicing, masking, capacity=100, dims=(1, 1), action_scale=1.0):
     """Two envs, obs_dim = act_dim = 1, steps 0..6 complete and step 7 pending.
 
     o(e, n) = 10 e + n + 1, a = 100 + o, r = 200 + o, the final obs of an episode ending at n is 300 + o.
     env 0: episode A = steps 0-1 (terminated at 1), B = 2-4 (truncated at 4), C = 5-7..
     env 1: episode D = steps 0-3 (truncated at 3), E = 4-7..
+    dims (obs_dim, act_dim) repeats each value that many times; action_scale multiplies the actions.
     """
-    rb = td3_gpt.SequenceReplayBuffer(capacity * 2, 2, 1, 1, context_len=M, slicing=slicing, masking=masking, device="cpu")
+    obs_dim, act_dim = dims
+    rb = td3_gpt.SequenceReplayBuffer(
+        capacity * 2, 2, obs_dim, act_dim, context_len=M, slicing=slicing, masking=masking, device="cpu"
+    )
     terminated = {(0, 1)}
     truncated = {(0, 4), (1, 3)}
     for n in range(8):
         o = np.array([[n + 1.0], [10 + n + 1.0]])
-        rb.observe(o)
+        rb.observe(np.repeat(o, obs_dim, axis=1))
         if n == 7:
             break
         term = np.array([(e, n) in terminated for e in range(2)])
         trunc = np.array([(e, n) in truncated for e in range(2)])
-        rb.add(100 + o, 200 + o[:, 0], term, trunc, 300 + o)
+        actions = np.repeat(100 + o, act_dim, axis=1) * action_scale
+        rb.add(actions, 200 + o[:, 0], term, trunc, np.repeat(300 + o, obs_dim, axis=1))
     return rb
 
 
@@ -238,10 +243,12 @@ def test_buffer_stores_each_observation_once():
         10_000, 1, 17, 6, context_len=10, slicing="cross_episode", masking="first_obs", device="cpu"
     )
     random_stream(rb, 200)
-    # obs + action + reward + 2 flags + episode step, plus the final observations of ended episodes
-    row = 17 * 4 + 6 * 4 + 4 + 2 + 4
-    finals = len(rb.final_obs) * 17 * 4 / 200
-    assert rb.bytes_per_transition() == pytest.approx(row + finals)
+    # obs + action + reward + 2 flags + episode step + final-observation row, plus the final observations of ended
+    # episodes
+    row = 17 * 4 + 6 * 4 + 4 + 2 + 4 + 4
+    ended = int((rb.terminations | rb.truncations)[: rb.t].sum())  # each ended episode's final observation, once
+    assert ended > 20 and rb.bytes_per_transition() == pytest.approx(row + ended * 17 * 4 / 200)
+    assert len(rb.final_obs) <= 2 * ended  # the store of final observations grows by doubling
     assert rb.bytes_per_transition() < 2 * 17 * 4  # less than CleanRL's obs + next_obs alone
 
 
@@ -263,18 +270,27 @@ def test_buffer_state_dict_holds_the_written_slots_and_restores_the_same_buffer(
         assert state[name].shape[0] == written, name
     restored = buffer()
     restored.load_state_dict(state)
-    for name in ("obs", "actions", "rewards", "terminations", "truncations", "episode_step", "pending_episode_step"):
-        assert np.array_equal(getattr(restored, name), getattr(rb, name)), name
-    assert restored.t == rb.t and restored.final_obs.keys() == rb.final_obs.keys()
-    assert all(np.array_equal(restored.final_obs[k], v) for k, v in rb.final_obs.items())
+    assert_same_buffer(restored, rb)
     a, b = rb.sample(32), restored.sample(32)  # the same draws from the restored generator, the same windows
     flat = lambda batch: [x for f in batch for x in (f if isinstance(f, tuple) else [f]) if x is not None]  # noqa: E731
     assert len(flat(a)) > 6 and all(torch.equal(x, y) for x, y in zip(flat(a), flat(b)))
     # a checkpoint that holds the whole capacity (written before this layout) restores the same buffer too
-    full = {k: torch.from_numpy(getattr(rb, k)) if k in ("obs", "actions", "rewards") else v for k, v in state.items()}
+    full = {k: getattr(rb, k).clone() if k in ("obs", "actions", "rewards") else v for k, v in state.items()}
     old = buffer()
     old.load_state_dict(full)
-    assert np.array_equal(old.obs, rb.obs) and np.array_equal(old.episode_step, rb.episode_step)
+    assert torch.equal(old.obs, rb.obs) and torch.equal(old.episode_step, rb.episode_step)
+
+
+def assert_same_buffer(a, b):
+    """The same stream, the same final observations at the same (slot, env), the same sampling state."""
+    for name in ("obs", "actions", "rewards", "terminations", "truncations", "episode_step"):
+        assert torch.equal(getattr(a, name), getattr(b, name)), name
+    assert np.array_equal(a.host_episode_step, b.host_episode_step)
+    assert np.array_equal(a.pending_episode_step, b.pending_episode_step) and a.t == b.t
+    assert torch.equal(a.final_row >= 0, b.final_row >= 0)
+    held = a.final_row >= 0
+    assert torch.equal(a.final_obs[a.final_row[held]], b.final_obs[b.final_row[held]])
+    assert a.rng.bit_generator.state == b.rng.bit_generator.state
 
 
 def small_args(**kw):
@@ -457,10 +473,7 @@ def test_truncation_bootstraps_and_termination_does_not():
     torch.manual_seed(0)
     args = small_args(context_len=3, gamma=0.5)
     agent = td3_gpt.ActorCritic(FakeVecEnv, args)
-    rb = stream_buffer("cross_episode", "first_obs")
-    rb.obs = np.repeat(rb.obs, 3, axis=2)
-    rb.actions = np.repeat(rb.actions, 2, axis=2) / 100
-    rb.final_obs = {k: np.repeat(v, 3) for k, v in rb.final_obs.items()}
+    rb = stream_buffer("cross_episode", "first_obs", dims=(3, 2), action_scale=0.01)
     batch = rb.gather(np.array([1, 4]), np.array([0, 0]))  # terminated, truncated
     q_next = []
 
@@ -527,7 +540,7 @@ def test_checkpoint_round_trip(tmp_path):
         400, 2, 3, 2, context_len=args.context_len, slicing=args.slicing, masking=args.masking, device="cpu"
     )
     rb2.load_state_dict(ckpt["buffer"])
-    assert rb2.t == rb.t and rb2.final_obs.keys() == rb.final_obs.keys()
+    assert_same_buffer(rb2, rb)
     # the same next batch, and the same update from it
     b1, b2 = rb.sample(8), rb2.sample(8)
     assert all(torch.equal(x, y) for x, y in zip(b1.window, b2.window))
