@@ -1,4 +1,4 @@
-"""The paper's findings at CPU scale: reports and summaries of the REPRODUCTION.md campaign's six studies.
+"""The paper's findings at CPU scale: reports and summaries of the REPRODUCTION.md campaign's studies.
 
 The campaign (bench/campaign.sh) runs the sweeps/cpu_*.sh sweeps through benchmark.sh in a worktree
 at a fixed commit (--campaign). For each study this script
@@ -28,6 +28,8 @@ Studies (sweep folders under <campaign>/runs/sweeps/):
   rq3_masking     cpu_rq3_masking (cross_episode without masking) + cpu_rq3_slicing's within_episode, first_obs, zeros
   rq1_pendulum_p  cpu_rq1_pendulum_p: td3_gpt_pomdp on Pendulum-P-v1, four conditionings at context 10, obs_only at 1
   rq1_hopper_p    cpu_rq1_hopper_p: td3_gpt_pomdp on Hopper-P-v4, obs_only vs embed_concat
+  pomdp           cpu_compare_pomdp: td3_gpt_pomdp against td3_mlp, td3_lstm, td3_gtrxl, ppo_gru on HalfCheetah-P-v4
+                  (study 6; its runs may sit in another worktree: --campaign)
   latent          t-SNE of h_t from cpu_compare_mujoco's td3_gpt HalfCheetah-v4 final model
 
     python bench/paper.py                              # collect, report and summarize every study
@@ -75,7 +77,8 @@ def claim(text, env, a, b, kind, *measures):
     return [dict(claim=text, env=env, a=a, b=b, kind=kind, measure=m) for m in measures]
 
 
-HC, HOP, HOP_P, PEN_P = "HalfCheetah-v4", "Hopper-v4", "Hopper-P-v4", "Pendulum-P-v1"
+HC, HOP, HOP_P, PEN_P, HC_P = "HalfCheetah-v4", "Hopper-v4", "Hopper-P-v4", "Pendulum-P-v1", "HalfCheetah-P-v4"
+POMDP_BASELINES = ("td3_mlp", "td3_lstm", "td3_gtrxl", "ppo_gru")  # study 6's arms beside td3_gpt_pomdp
 EMBED, OBS = "conditioning=embed_concat", "conditioning=obs_only"
 # name -> its sweep folders (each with the (env, exp_name) of the records it takes, None: all), the runs its sweep
 # file(s) plan (sweeps/cpu_*.sh), what it is and the claims its verdicts test
@@ -214,6 +217,26 @@ STUDIES = {
         what="Study 4b, RQ1 conditioning on a MuJoCo-POMDP (the paper's fig:exp_conditioning on Hopper-P-v4): td3_gpt_pomdp, "
         "obs_only against embed_concat at context 10, seeds 1 2 3, 50k steps (sweeps/cpu_rq1_hopper_p.sh)",
         claims=claim("EmbedConcat above ObsOnly", HOP_P, EMBED, OBS, "greater", "final", "best"),
+    ),
+    "pomdp": dict(
+        sweeps=[("cpu_compare_pomdp", None)],
+        planned=15,
+        what="Study 6, the POMDP comparison (the paper's fig:pomdp_bars on one env): td3_gpt_pomdp (EmbedConcat, separate "
+        "backbones) against td3_mlp, td3_lstm and td3_gtrxl (both with the (o, a, r) inputs) and ppo_gru on "
+        "HalfCheetah-P-v4, seeds 1 2 3, 75k steps (ppo_gru: 36 rollouts of 2048, 73728) (sweeps/cpu_compare_pomdp.sh)",
+        claims=[
+            c
+            for b in POMDP_BASELINES
+            for c in claim(f"TD3-GPT above {b}", HC_P, "td3_gpt_pomdp", b, "greater", "final", "best")
+        ]
+        + [
+            c
+            for b in POMDP_BASELINES
+            if b != "td3_gtrxl"
+            for c in claim(
+                f"GTrXL the strongest baseline: td3_gtrxl above {b}", HC_P, "td3_gtrxl", b, "greater", "final", "best"
+            )
+        ],
     ),
     "latent": dict(
         sweeps=[("cpu_compare_mujoco", SEPARATE)],

@@ -428,3 +428,37 @@ def test_float32_is_float32_unless_tf32_and_a_cpu_run_prints_nothing_of_it(capsy
         run_utils.set_precision(torch.device("cpu"), tf32)
         assert torch.backends.cuda.matmul.fp32_precision == precision and torch.backends.cudnn.fp32_precision == precision
     assert capsys.readouterr().out == ""  # a GPU run prints its device and the choice
+
+
+# ------------------------------------------------------------------------------- where the replay buffer fits
+
+
+def fake_gpu(monkeypatch, free):
+    """A GPU whose driver reports `free` bytes free (the memory check reads nothing else of it)."""
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "mem_get_info", lambda *a: (free, 80 * 2**30))
+    monkeypatch.setattr(torch.cuda, "get_device_name", lambda *a: "Fake GPU")
+
+
+def test_under_cuda_the_buffer_must_fit_the_gpus_free_memory(monkeypatch):
+    fake_gpu(monkeypatch, free=10 * 2**30)
+    assert run_utils.check_memory(8 * 2**30, 1000, 1, cuda=True) is False
+    with pytest.raises(ValueError, match=r"needs 12.00 GiB of replay buffer but 10.00 GiB of free memory on Fake GPU"):
+        run_utils.check_memory(12 * 2**30, 1200, 1, cuda=True)
+    # without --cuda the host's memory counts, whatever the GPU has
+    monkeypatch.setattr(run_utils, "host_memory", lambda: 4 * 2**30)
+    with pytest.raises(ValueError, match=r"of host memory are available: use --buffer-size 666 or less"):
+        run_utils.check_memory(6 * 2**30, 1000, 1, cuda=False)
+
+
+def test_frames_that_do_not_fit_the_gpu_stay_on_the_host(monkeypatch):
+    """The RGB agents' frames (to_host) go to the host's pinned memory where the rest of the buffer fits the GPU and
+    the frames fit the host; otherwise the check says which store fits nowhere."""
+    fake_gpu(monkeypatch, free=10 * 2**30)
+    monkeypatch.setattr(run_utils, "host_memory", lambda: 20 * 2**30)
+    assert run_utils.check_memory(9 * 2**30, 1000, 1, cuda=True, to_host=8 * 2**30) is False  # all on the GPU
+    assert run_utils.check_memory(24 * 2**30, 1000, 1, cuda=True, to_host=16 * 2**30) is True  # 8 GiB on the GPU
+    with pytest.raises(ValueError, match="replay buffer besides its frames but 10.00 GiB of free memory on Fake GPU"):
+        run_utils.check_memory(30 * 2**30, 1000, 1, cuda=True, to_host=16 * 2**30)  # 14 GiB of the rest
+    with pytest.raises(ValueError, match="GiB of frames, on the host beside the GPU but 20.00 GiB of host memory"):
+        run_utils.check_memory(32 * 2**30, 1000, 1, cuda=True, to_host=24 * 2**30)
