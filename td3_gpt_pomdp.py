@@ -496,15 +496,15 @@ class SequenceReplayBuffer:
         self.device = torch.device(device)
         L, E = self.capacity, num_envs
         self.zero_row = L * E  # the last row of each token store: zeros
-        self.obs_rows = torch.zeros((L * E + 1, obs_dim), device=self.device)
-        self.action_rows = torch.zeros((L * E + 1, act_dim), device=self.device)
-        self.reward_rows = torch.zeros(L * E + 1, device=self.device)
+        self.obs_rows = self._zeros((L * E + 1, obs_dim))
+        self.action_rows = self._zeros((L * E + 1, act_dim))
+        self.reward_rows = self._zeros(L * E + 1)
         self.obs = self.obs_rows[:-1].view(L, E, obs_dim)  # the same stores by (slot, env)
         self.actions = self.action_rows[:-1].view(L, E, act_dim)
         self.rewards = self.reward_rows[:-1].view(L, E)
-        self.terminations = torch.zeros((L, E), dtype=torch.bool, device=self.device)
-        self.truncations = torch.zeros((L, E), dtype=torch.bool, device=self.device)
-        self.episode_step = torch.zeros((L, E), dtype=torch.int32, device=self.device)  # 0 at an episode's first step
+        self.terminations = self._zeros((L, E), torch.bool)
+        self.truncations = self._zeros((L, E), torch.bool)
+        self.episode_step = self._zeros((L, E), torch.int32)  # 0 at an episode's first step
         self.host_episode_step = np.zeros((L, E), dtype=np.int32)  # its copy, for sampling on the host
         self.final_row = torch.full((L, E), -1, dtype=torch.int32, device=self.device)  # -1: no episode ended there
         self.final_obs = torch.zeros((E, obs_dim), device=self.device)  # the store of final observations
@@ -515,6 +515,13 @@ class SequenceReplayBuffer:
         self.rng = np.random.default_rng(seed)
         self.positions = torch.arange(context_len, device=self.device)
         self.envs = torch.arange(E, device=self.device)[:, None]
+
+    def _zeros(self, shape, dtype=torch.float32):
+        """A store of zeros on the training device; on a CPU numpy's, whose pages the system maps as they are first
+        written, so that a buffer sized for 1M steps takes the memory of the steps a run stores."""
+        if self.device.type == "cpu":
+            return torch.from_numpy(np.zeros(shape, dtype=torch.empty(0, dtype=dtype).numpy().dtype))
+        return torch.zeros(shape, dtype=dtype, device=self.device)
 
     def observe(self, obs):
         """Write the observations the envs are about to act on (step t) into the head slot."""

@@ -626,16 +626,16 @@ class SequenceReplayBuffer:
         L, E = self.capacity, num_envs
         self.zero_row = L * E  # the last row of each token store: zeros
         self.frame_rows = self._frame_store((L * E + 1, *frame_shape))
-        self.state_rows = torch.zeros((L * E + 1, state_dim), device=self.device)
-        self.action_rows = torch.zeros((L * E + 1, act_dim), device=self.device)
-        self.reward_rows = torch.zeros(L * E + 1, device=self.device)
+        self.state_rows = self._zeros((L * E + 1, state_dim))
+        self.action_rows = self._zeros((L * E + 1, act_dim))
+        self.reward_rows = self._zeros(L * E + 1)
         self.frames = self.frame_rows[:-1].view(L, E, *frame_shape)  # the same stores by (slot, env)
         self.state = self.state_rows[:-1].view(L, E, state_dim)
         self.actions = self.action_rows[:-1].view(L, E, act_dim)
         self.rewards = self.reward_rows[:-1].view(L, E)
-        self.terminations = torch.zeros((L, E), dtype=torch.bool, device=self.device)
-        self.truncations = torch.zeros((L, E), dtype=torch.bool, device=self.device)
-        self.episode_step = torch.zeros((L, E), dtype=torch.int32, device=self.device)  # 0 at an episode's first step
+        self.terminations = self._zeros((L, E), torch.bool)
+        self.truncations = self._zeros((L, E), torch.bool)
+        self.episode_step = self._zeros((L, E), torch.int32)  # 0 at an episode's first step
         self.host_episode_step = np.zeros((L, E), dtype=np.int32)  # its copy, for sampling on the host
         self.final_row = torch.full((L, E), -1, dtype=torch.int32, device=self.device)  # -1: no episode ended there
         self.final_frames = self._frame_store((E, *frame_shape))  # the stores of final observations
@@ -648,9 +648,16 @@ class SequenceReplayBuffer:
         self.positions = torch.arange(context_len, device=self.device)
         self.envs = torch.arange(E, device=self.device)[:, None]
 
+    def _zeros(self, shape, dtype=torch.float32):
+        """A store of zeros on the training device; on a CPU numpy's, whose pages the system maps as they are first
+        written, so that a buffer sized for 1M steps takes the memory of the steps a run stores."""
+        if self.device.type == "cpu":
+            return torch.from_numpy(np.zeros(shape, dtype=torch.empty(0, dtype=dtype).numpy().dtype))
+        return torch.zeros(shape, dtype=dtype, device=self.device)
+
     def _frame_store(self, shape):
-        """Zeros of uint8 frames where the frames live (pinned, where they stay on the host beside a GPU)."""
-        return torch.zeros(shape, dtype=torch.uint8, device=self.frame_device, pin_memory=self.pin)
+        """Zeros of uint8 frames where the frames live: pinned host memory where they stay beside a GPU."""
+        return torch.zeros(shape, dtype=torch.uint8, pin_memory=True) if self.pin else self._zeros(shape, torch.uint8)
 
     def observe(self, obs):
         """Write the observations the envs are about to act on (step t) into the head slot."""
