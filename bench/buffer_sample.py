@@ -116,11 +116,11 @@ def main():
                     bad = [k for k, (x, y) in enumerate(pairs) if not torch.equal(x, y)]
                     assert not bad, f"{agent} {slicing}: the batches differ in fields {bad}"
                 env_steps = {"ours": [], "ref": []}
-                for name, rb in (("ours", ours), ("ref", ref)):
-                    rng = np.random.default_rng(2)
-                    for _ in range(repeats):
+                rngs = {"ours": np.random.default_rng(2), "ref": np.random.default_rng(2)}  # the same steps for both
+                for _ in range(repeats):
+                    for name, rb in (("ours", ours), ("ref", ref)):
                         start = time.perf_counter()
-                        env_step(rb, rng, rgb)
+                        env_step(rb, rngs[name], rgb)
                         env_steps[name].append(time.perf_counter() - start)
                 med = {k: 1000 * float(np.median(v)) for k, v in times.items()}
                 step = {k: 1000 * float(np.median(v)) for k, v in env_steps.items()}

@@ -572,7 +572,7 @@ def test_a_killed_sweep_continues_its_run_from_the_checkpoint(tmp_path):
 @pytest.mark.parametrize("path", [p for p in SWEEP_FILES if os.path.basename(p).startswith("cpu_")], ids=os.path.basename)
 def test_cpu_scale_studies_checkpoint_every_run(path):
     """The CPU-scale studies run for hours: every run writes checkpoints, so a rerun of the sweep continues killed runs;
-    the off-policy runs longer than 15k steps store their replay buffer with them."""
+    the off-policy runs longer than 15k steps store their replay buffer with them (PPO's rollouts have none)."""
     out = subprocess.run(["bash", path, "--dry-run"], env=ENV, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     for line in out.stdout.splitlines():
@@ -580,5 +580,6 @@ def test_cpu_scale_studies_checkpoint_every_run(path):
         assert "--save-model" in words and "--checkpoint-freq" in words, line
         steps = int(words[words.index("--total-timesteps") + 1])
         assert int(words[words.index("--checkpoint-freq") + 1]) < steps, line
-        if steps > 15000:
+        script = os.path.basename(next(w for w in words if w.endswith(".py")))
+        if steps > 15000 and not script.startswith("ppo_"):
             assert "--save-buffer" in words, line
