@@ -890,7 +890,8 @@ def test_end_to_end_run_on_pushcube(maniskill, e2e, name):
     assert re.search(r"step 150/150 \| SPS \d+ \| ETA [\d.]+ min", res.stdout), res.describe()
     state_dim = 0 if "--no-include-state" in E2E[name] else 25
     bytes_line = re.search(r"replay buffer: (\d+) bytes per stored transition", res.stdout)
-    assert bytes_line and int(bytes_line.group(1)) == 32 * 32 * 3 + 4 * (state_dim + 8 + 1) + 6, res.describe()
+    # frame, state, action, reward; terminated, truncated, step index, final-observation row
+    assert bytes_line and int(bytes_line.group(1)) == 32 * 32 * 3 + 4 * (state_dim + 8 + 1) + 10, res.describe()
     run_dir = res.run_dir()
     assert os.path.basename(run_dir).startswith(f"PushCube-v1__{name}__1__")
     logged = scalars(run_dir)
