@@ -94,10 +94,10 @@ def host_memory():
 
 def check_memory(needed, buffer_size, num_envs, cuda=False, to_host=0):
     """Stop before any work if the replay buffer cannot fit where it lives: the training device's memory (a GPU's free
-    memory, from its driver, where --cuda finds one), else the host's. Its stores are allocated when the run starts, so
-    without this check a run that does not fit fails with an allocator's message. to_host: the bytes of a store that
-    may stay in the host's pinned memory where the GPU cannot hold the whole buffer (the RGB agents' frames); returns
-    whether it must."""
+    memory, from its driver, where --cuda finds one), else the host's. Without it a run that does not fit fails with an
+    allocator's message: on a GPU at the start, on a CPU hours in (its pages are mapped as steps are written). to_host:
+    the bytes of a store that may stay in the host's pinned memory where the GPU cannot hold the whole buffer (the RGB
+    agents' frames); returns whether it must."""
 
     def refuse(what, needed, available, where):
         fits = max(num_envs, int(buffer_size * available / needed) // num_envs * num_envs)
