@@ -950,11 +950,13 @@ class SequenceReplayBuffer:
         return obs, prev[:, :-1], torch.where(is_final, prev_row, prev[:, 1:]), is_final, final
 
     def _take_frames(self, rows, index):
-        """_take of a frame store: on the host, where the frames stay beside a GPU, then one non-blocking copy."""
+        """_take of a frame store; where the frames stay on the host beside a GPU, gathered there into pinned memory,
+        then one non-blocking copy to the GPU."""
         if rows.device == self.device:
             return self._take(rows, index)
-        frames = self._take(rows, index.cpu())
-        return (frames.pin_memory() if self.pin else frames).to(self.device, non_blocking=True)
+        frames = torch.empty((index.numel(), *rows.shape[1:]), dtype=rows.dtype, pin_memory=self.pin)
+        torch.index_select(rows, 0, index.reshape(-1).cpu(), out=frames)
+        return frames.view(*index.shape, *rows.shape[1:]).to(self.device, non_blocking=True)
 
     def _windows(self, n, env, episode_start):
         """The windows of stream steps n (B, M) of envs env (B, 1) in the episodes that began at episode_start (B, 1),
