@@ -250,7 +250,8 @@ class NumpySequenceReplayBuffer:
         self.rng.bit_generator.state = state["rng"]
 
 
-class NumpyFrameReplayBuffer:
+class NumpyFrameReplayBuffer(NumpySequenceReplayBuffer):
+    # the index arithmetic (oldest, _window_starts, acting_window, gather, sample) is the state buffer's, word for word
     """Each env's stream stored once, in order; windows are gathered by index at sample time (RQ3).
 
     Per step n of each env: o_n (its camera frame as uint8, once, and its state vector), a_n, the reward of a_n
@@ -329,10 +330,6 @@ class NumpyFrameReplayBuffer:
                 self.final_obs[(last, env)] = (self.frames[head, env].copy(), self.state[head, env].copy())
         self.pending_episode_step[:] = 0
 
-    def oldest(self):
-        """The first step still stored (the head slot overwrote the one before it)."""
-        return max(0, self.t - self.capacity + 1)
-
     def nbytes(self):
         """Bytes of the stored arrays once every slot is written (numpy allocates them as they are)."""
         return sum(
@@ -390,77 +387,6 @@ class NumpyFrameReplayBuffer:
         frames = torch.as_tensor(frames, dtype=torch.uint8, device=self.device)  # uint8: the CNN scales them
         return FrameWindow(
             frames, *(torch.as_tensor(x, dtype=torch.float32, device=self.device) for x in (state, prev_actions, prev_rewards))
-        )
-
-    def _window_starts(self, steps, env):
-        """For steps (B, 1) of envs (B, 1): the first stream step of the window that trains (or acts at) each step, and
-        the first step of its episode."""
-        episode_start = steps - self.episode_step[steps % self.capacity, env]
-        if self.slicing == "cross_episode":
-            first = steps - self.context_len + 1
-        else:  # within the episode: the policy acts on the steps seen so far
-            first = np.maximum(episode_start, steps - self.context_len + 1)
-        return first, episode_start
-
-    def acting_window(self):
-        """The context of the pending step of every env, and the position to read: the same rule as training."""
-        steps = np.full((self.num_envs, 1), self.t)
-        env = np.arange(self.num_envs)[:, None]
-        first, episode_start = self._window_starts(steps, env)
-        n = first + np.arange(self.context_len)
-        read_step = torch.as_tensor((steps - first)[:, 0], device=self.device)
-        return self._tokens(n, env, episode_start, shifted=False), read_step
-
-    def gather(self, steps, env):
-        """The training batch of steps (B,) of envs (B,): windows, next-step windows, targets and loss mask."""
-        steps, env = steps[:, None], env[:, None]  # (B, 1)
-        M, L = self.context_len, self.capacity
-        if self.slicing == "every_token":  # the window starting at each step: a loss at each of its steps
-            episode_start = steps - self.episode_step[steps % L, env]
-            n = steps + np.arange(M)  # (B, M) stream steps of the windows
-            trained = n  # (B, K = M)
-            loss_mask = (n < self.t) & (n - self.episode_step[n % L, env] == episode_start)  # none past the episode
-            read_step = None
-        else:  # the window ending at each step: a loss at that step only
-            first, episode_start = self._window_starts(steps, env)
-            n = first + np.arange(M)  # (B, M)
-            trained = steps  # (B, K = 1)
-            loss_mask = np.ones_like(steps, dtype=bool)
-            read_step = torch.as_tensor((steps - first)[:, 0], device=self.device)
-        slot = trained % L
-
-        def tensor(x):  # x (B, K, ...) of the trained steps, zero where no loss is taken: no stale ring slot reaches a batch
-            keep = loss_mask.reshape(loss_mask.shape + (1,) * (x.ndim - 2))
-            return torch.as_tensor(np.where(keep, x, 0), dtype=torch.float32, device=self.device)
-
-        return SequenceBatch(
-            window=self._tokens(n, env, episode_start, shifted=False),
-            next_window=self._tokens(n + 1, env, episode_start, shifted=True),
-            read_step=read_step,
-            actions=tensor(self.actions[slot, env]),
-            rewards=tensor(self.rewards[slot, env]),
-            terminations=tensor(self.terminations[slot, env]),
-            loss_mask=tensor(loss_mask),
-        )
-
-    def sample(self, batch_size):
-        """Uniform over stored steps that the slicing trains; within_episode rejects steps with a short history."""
-        lo, hi = self.oldest(), self.t  # steps lo..t-1 are complete, step t is the pending observation
-        if self.t >= self.capacity and self.slicing != "every_token":
-            lo += self.context_len - 1  # their windows must not reach overwritten steps
-        steps = np.empty(0, dtype=np.int64)
-        env = np.empty(0, dtype=np.int64)
-        for _ in range(1000):
-            s, e = self.rng.integers(lo, hi, size=batch_size), self.rng.integers(self.num_envs, size=batch_size)
-            if self.slicing == "within_episode":
-                keep = self.episode_step[s % self.capacity, e] >= self.context_len - 1
-                s, e = s[keep], e[keep]
-            steps, env = np.concatenate([steps, s]), np.concatenate([env, e])
-            if len(steps) >= batch_size:
-                return self.gather(steps[:batch_size], env[:batch_size])
-        raise RuntimeError(
-            f"within_episode slicing found no step with {self.context_len - 1} earlier steps in its episode: "
-            "episodes are shorter than --context-len; use a shorter context or cross_episode slicing"
         )
 
     def state_dict(self):
