@@ -242,9 +242,45 @@ STUDIES = {
         sweeps=[("cpu_compare_mujoco", SEPARATE)],
         planned=3,
         what="Study 5, the latent space (the paper's fig:latent_space): t-SNE of the final hidden states h_t, coloured by "
-        "action, of the final model of one finished study-mujoco td3_gpt HalfCheetah-v4 run (python -m results tsne)",
+        "action, of the final model of one finished study-mujoco td3_gpt HalfCheetah-v4 run (python -m results tsne); "
+        "measured in h-space against contrasts read on the same contexts (python -m results latent), per seed",
+        # each contrast: its models, as (sweep, (env, exp_name)); per seed, the finished run of each with a final model.
+        # python -m results latent reads the first model's contexts with every model's backbone and with the first's
+        # agent with fresh weights ("untrained"), each scored against the first model's action clusters
+        contrasts={
+            "training": [("cpu_compare_mujoco", SEPARATE), ("cpu_rq2_sharing", (HC, "td3_gpt+sharing=shared"))],
+            "conditioning": [("cpu_rq1_mdp", (HC, f"td3_gpt+{EMBED}")), ("cpu_rq1_mdp", (HC, f"td3_gpt+{OBS}"))],
+        },
+        # (claim, contrast, arm A, arm B, kind, measures): an arm is a model's index in its contrast or "untrained"
+        latent_claims=[
+            (
+                "training orders h_t by action: the trained td3_gpt (ObsOnly, separate) above its fresh weights",
+                "training",
+                0,
+                "untrained",
+                "greater",
+                ("knn_agreement", "ami"),
+            ),
+            (
+                "a collapsed shared backbone orders h_t by action less: separate above shared",
+                "training",
+                0,
+                1,
+                "greater",
+                ("knn_agreement", "ami"),
+            ),
+            (
+                "h_t more structured with EmbedConcat: embed_concat above obs_only",
+                "conditioning",
+                0,
+                1,
+                "greater",
+                ("knn_agreement", "ami"),
+            ),
+        ],
     ),
 }
+LATENT_MEASURES = {"knn_agreement": "10-NN agreement with the action clusters", "ami": "AMI of k-means clusters of h"}
 
 
 def rel(path):
@@ -891,6 +927,98 @@ def restore(campaign, out, python, notes):
 # ---- the latent study ------------------------------------------------------------------------------------------
 
 
+def model_runs(campaign, sweep, only):
+    """seed -> the finished run's final model (*.cleanrl_model) and its record, for the (env, exp_name) of a sweep."""
+    found = {}
+    for r in records(campaign, [(sweep, only)]):
+        models = sorted(glob.glob(os.path.join(r["run_dir"], "*.cleanrl_model"))) if r["run_dir"] else []
+        if r["exit_code"] == "0" and models and r["seed"] is not None:
+            found.setdefault(r["seed"], (models[0], r))
+    return found
+
+
+def latent_contrasts(campaign, folder, report_only, written, notes):
+    """Study 5's h-space contrasts (STUDIES["latent"]["contrasts"]), one python -m results latent per contrast and
+    seed into <folder>/contrast_<name>_<seed>.json (its rows and how they were made), rerun only where a model
+    changed; --report-only reads the files alone. Returns (made, ok): the files' contents, sorted."""
+    spec, ok = STUDIES["latent"], True
+    if not report_only:
+        agent = os.path.join(campaign, "td3_gpt.py")  # the script that trained the models (the campaign's commit)
+        for name, models in spec["contrasts"].items():
+            found = [model_runs(campaign, sweep, only) for sweep, only in models]
+            for seed in sorted(set.intersection(*(set(f) for f in found))):
+                paths = [f[seed][0] for f in found]
+                key = [{"model": m, "size": os.stat(m).st_size, "mtime": int(os.stat(m).st_mtime)} for m in paths]
+                path = os.path.join(folder, f"contrast_{name}_{seed}.json")
+                if (json.loads(read(path) or "null") or {}).get("key") == key:
+                    continue
+                os.makedirs(folder, exist_ok=True)
+                rows_path = path + ".rows"
+                cmd = [sys.executable, "-m", "results", "latent", *paths, "--json", rows_path]
+                cmd += ["--agent", agent] if os.path.isfile(agent) else []
+                print(f"[latent] {shlex.join(cmd)}", flush=True)
+                start = time.time()
+                proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+                if proc.returncode != 0:
+                    ok = False
+                    notes.append(
+                        f"latent: contrast {name}, seed {seed}: python -m results latent failed "
+                        f"(exit {proc.returncode}): {proc.stderr.strip()[-2000:]}"
+                    )
+                    continue
+                rows = json.loads(read(rows_path))
+                os.remove(rows_path)
+                made = dict(
+                    contrast=name,
+                    seed=seed,
+                    key=key,
+                    records=[f"{f[seed][1]['sweep']}/{f[seed][1]['record']}" for f in found],
+                    commits=[f[seed][1]["commit"] for f in found],
+                    command=shlex.join(["python"] + cmd[1 : cmd.index("--json")] + cmd[cmd.index("--json") + 2 :]),
+                    seconds=round(time.time() - start, 1),
+                    date=datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+                    rows=rows,
+                )
+                write_json(path, made, written)
+    made = [json.loads(read(p)) for p in glob.glob(os.path.join(folder, "contrast_*.json"))]
+    return sorted(made, key=lambda m: (list(spec["contrasts"]).index(m["contrast"]), m["seed"])), ok
+
+
+def latent_row(made, arm):
+    """A contrast file's "same contexts" row of a model (its index) or of the untrained weights."""
+    same = [r for r in made["rows"] if r["view"] == "same contexts"]
+    return same[-1] if arm == "untrained" else same[arm]
+
+
+def latent_verdicts(made):
+    """Each of study 5's claims on each measure: its per-seed values (one per contrast file) and the rule's verdict."""
+    out = []
+    for text, contrast, a, b, kind, measures in STUDIES["latent"]["latent_claims"]:
+        files = [m for m in made if m["contrast"] == contrast]
+        for measure in measures:
+            va, vb = ([latent_row(m, arm)[measure] for m in files] for arm in (a, b))
+            seeds = [m["seed"] for m in files]
+            arm_name = lambda arm: arm if arm == "untrained" else STUDIES["latent"]["contrasts"][contrast][arm][1][1]  # noqa: E731
+            out.append(
+                dict(
+                    claim=text,
+                    env=HC,
+                    a=arm_name(a),
+                    b=arm_name(b),
+                    kind=kind,
+                    measure=measure,
+                    seeds_a=seeds,
+                    seeds_b=seeds,
+                    values_a=va,
+                    values_b=vb,
+                    mean_a=stat(va),
+                    mean_b=stat(vb),
+                    **verdict.verdict(va, vb, kind),
+                )
+            )
+    return out
+
+
 def latent(campaign, out, command, report_only, written, notes):
     """t-SNE of one finished td3_gpt HalfCheetah-v4 run's final model into <out>/latent/tsne.png (kept if none)."""
     spec = STUDIES["latent"]
@@ -977,6 +1105,10 @@ def latent(campaign, out, command, report_only, written, notes):
             "the campaign's models were not read)"
         )
     summary["made"] = made if os.path.isfile(png) else None
+    contrasts, contrasts_ok = latent_contrasts(campaign, folder, report_only, written, notes)
+    ok = ok and contrasts_ok
+    summary["contrasts"] = [{k: v for k, v in m.items() if k != "rows"} for m in contrasts]
+    summary["verdicts"] = latent_verdicts(contrasts)
     write_json(os.path.join(folder, "summary.json"), summary, written)
     lines = ["# latent", "", spec["what"] + ".", "", f"Runs: {summary['status']}.", "", f"t-SNE: {summary['tsne']}."]
     if summary.get("error"):
@@ -993,6 +1125,51 @@ def latent(campaign, out, command, report_only, written, notes):
             f"- t-SNE: {m['steps']} steps of {m['episodes']} deterministic eval episodes, eval return {m['eval_return']}, "
             f"{m['seconds']} s: `{m['command']}` ({m['date']})",
         ]
+    lines += ["", "## h-space contrasts", ""]
+    if not contrasts:
+        lines.append("No contrast yet: no seed has a final model of every model of a contrast.")
+    else:
+        lines += [
+            "Per contrast and seed, `python -m results latent` on the models' final checkpoints: every model's actor "
+            "backbone and the first model's agent with fresh weights (torch seed 0) read the same contexts (the first "
+            "model's 5 deterministic eval episodes), each h_t scored against the first model's 6 action clusters, so "
+            "that the rows differ only in the weights that map a context to h. Measures (results/tsne.py's structure): "
+            "the share of each h_t's 10 nearest neighbours in its action cluster (chance: the clusters' squared "
+            "shares), the clusters' silhouette in h-space and the adjusted mutual information of k-means clusters of h "
+            "with them. Return: each model's own deterministic return over 5 episodes.",
+            "",
+            "| contrast | seed | model | return | 10-NN agreement (chance) | silhouette | AMI | commit |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for m in contrasts:
+            same = [r for r in m["rows"] if r["view"] == "same contexts"]
+            for i, r in enumerate(same):
+                name = "untrained (fresh weights)" if i == len(same) - 1 else f"`{r['exp_name']}`"
+                commit = "-" if i == len(same) - 1 else (m["commits"][i] or "-")[:7]
+                lines.append(
+                    f"| {m['contrast']} | {m['seed']} | {name} | {r['return']:.1f} | {r['knn_agreement']:.3f} "
+                    f"({r['knn_chance']:.3f}) | {r['silhouette']:.3f} | {r['ami']:.3f} | {commit} |"
+                )
+        lines += [""] + [
+            f"- {m['contrast']}, seed {m['seed']}: `{m['command']}` ({m['seconds']} s, {m['date']})" for m in contrasts
+        ]
+    lines += [
+        "",
+        "## Verdicts",
+        "",
+        "REPRODUCTION.md's rule (bench/verdict.py) over seeds, one value per seed and model; an arm with fewer than 2 "
+        "seeds is not measured.",
+        "",
+        "| claim | measure | A | B | A (seeds) | B (seeds) | d ± s.e. | verdict |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for v in summary["verdicts"]:
+        seeds = lambda m, k: f"{fmt(m, 3)} ({','.join(str(x) for x in v[k])})" if m else "-"  # noqa: E731
+        d = "-" if v["verdict"] == verdict.NOT_MEASURED else verdict.fmt(v, 3)
+        lines.append(
+            f"| {v['claim']} | {LATENT_MEASURES[v['measure']]} | {v['a']} | {v['b']} | {seeds(v['mean_a'], 'seeds_a')} | "
+            f"{seeds(v['mean_b'], 'seeds_b')} | {d} | **{v['verdict']}** |"
+        )
     write_text(os.path.join(folder, "summary.md"), "\n".join(lines + [""] + provenance(command, THREADS)), written)
     return ok
 

@@ -93,7 +93,7 @@ def cmd_table(options):
         with open(options.out, "w") as f:
             f.write(text)
         with open(os.path.splitext(options.out)[0] + ".json", "w") as f:
-            json.dump(rows, f, indent=1)
+            json.dump(rows, f, indent=1, default=float)  # numpy scalars among the infos
     print(text)
 
 
@@ -130,6 +130,11 @@ def cmd_latent(options):
         with open(options.out, "w") as f:
             f.write(table)
         print(f"wrote {options.out}")
+    if options.json:
+        with open(options.json, "w") as f:
+            json.dump(rows, f, indent=1, default=float)  # numpy scalars among the infos
+            f.write("\n")
+        print(f"wrote {options.json}")
 
 
 def cmd_tsne(options):
@@ -241,6 +246,7 @@ def main(argv=None):
     p.add_argument("--max-points", type=int, default=3000, help="measure a random subset of at most this many steps")
     p.add_argument("--no-untrained", action="store_true", help="leave out the untrained contrast")
     p.add_argument("--out", help="also write the table to this markdown file")
+    p.add_argument("--json", help="also write the rows (every measure, unrounded) to this JSON file")
     p.set_defaults(func=cmd_latent)
 
     p = checkpoint_parser(

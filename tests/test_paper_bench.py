@@ -462,3 +462,61 @@ def test_restore_on_a_new_machine_skips_the_finished_runs(campaign, made, tmp_pa
     assert summary(elsewhere, "rq2_sharing")["wall_time"]["commits"] == {"0123456": 6}
     # a second restore leaves the finished records alone
     assert "restored 0 finished runs' records" in paper("--restore", "--campaign", new, "--out", elsewhere, "--python", python)
+
+
+def contrast_file(folder, contrast, seed, models, knn, ami):
+    """A results-latent contrast file as bench/paper.py writes it: rows of each model, then the untrained one."""
+    rows = [
+        dict(view="same contexts", exp_name=m, path=f"{m}.cleanrl_model", env_id="HalfCheetah-v4", seed=seed)
+        for m in models + ["td3_gpt (untrained)"]
+    ]
+    for row, k, a in zip(rows, knn, ami):
+        row.update({"return": 10.0 * seed, "knn_agreement": k, "knn_chance": 0.2, "silhouette": 0.1, "ami": a})
+    rows.append(dict(rows[0], view="own episodes", knn_agreement=0.99))  # another view: never a claim's value
+    made = dict(contrast=contrast, seed=seed, key=[], records=[], commits=["abc1234def"] * len(models), command="c")
+    made.update(seconds=1.0, date="2026-01-01T00:00:00+00:00", rows=rows)
+    with open(os.path.join(folder, f"contrast_{contrast}_{seed}.json"), "w") as f:
+        json.dump(made, f)
+
+
+def test_latent_contrasts_get_the_rules_verdicts(tmp_path):
+    out = str(tmp_path / "out")
+    folder = os.path.join(out, "latent")
+    os.makedirs(folder)
+    knn = {1: (0.90, 0.50, 0.85), 2: (0.92, 0.52, 0.86), 3: (0.91, 0.60, 0.80)}  # trained, shared, untrained
+    for seed, k in knn.items():
+        contrast_file(folder, "training", seed, ["td3_gpt", "td3_gpt+sharing=shared"], k, (0.7, 0.1, 0.72 + seed / 100))
+    contrast_file(
+        folder,
+        "conditioning",
+        1,
+        ["td3_gpt+conditioning=embed_concat", "td3_gpt+conditioning=obs_only"],
+        (0.6, 0.4, 0.5),
+        (0.3, 0.2, 0.1),
+    )
+    paper("--report-only", "--out", out, "--study", "latent")
+    s = summary(out, "latent")
+    assert [(c["contrast"], c["seed"]) for c in s["contrasts"]] == [
+        ("training", 1),
+        ("training", 2),
+        ("training", 3),
+        ("conditioning", 1),
+    ]
+    got = {(v["claim"].split(":")[0], v["measure"]): v for v in s["verdicts"]}
+    trained = got[("training orders h_t by action", "knn_agreement")]
+    assert trained["values_a"] == [0.90, 0.92, 0.91] and trained["values_b"] == [0.85, 0.86, 0.80]
+    assert trained["d"] == pytest.approx(statistics.mean([0.90, 0.92, 0.91]) - statistics.mean([0.85, 0.86, 0.80]))
+    assert trained["verdict"] == "holds" and (trained["a"], trained["b"]) == ("td3_gpt", "untrained")
+    ami = got[("training orders h_t by action", "ami")]  # 0.7 against 0.73, 0.74, 0.75: resolved, the other way
+    assert ami["verdict"] == "does not hold"
+    shared = got[("a collapsed shared backbone orders h_t by action less", "knn_agreement")]
+    assert (
+        shared["values_b"] == [0.50, 0.52, 0.60] and shared["verdict"] == "holds" and shared["b"] == "td3_gpt+sharing=shared"
+    )
+    embed = got[("h_t more structured with EmbedConcat", "knn_agreement")]
+    assert embed["verdict"] == "not measured" and embed["values_a"] == [0.6] and embed["values_b"] == [0.4]
+    with open(os.path.join(folder, "summary.md")) as f:
+        md = f.read()
+    assert "| training | 3 | `td3_gpt+sharing=shared` | 30.0 | 0.600 (0.200) | 0.100 | 0.100 | abc1234 |" in md
+    assert "| conditioning | 1 | untrained (fresh weights) | 10.0 | 0.500 (0.200) | 0.100 | 0.100 | - |" in md
+    assert md.count("**not measured**") == 2 and md.count("**holds**") == 3

@@ -387,8 +387,14 @@ def test_latent_structure_measures_on_made_up_points():
 
 def test_latent_from_a_checkpoint_with_its_untrained_contrast(sweep):
     run_dir = sorted(glob.glob(str(sweep / "runs" / "Pendulum-v1__td3_gpt+sharing=separate__1__*")))[0]
-    printed = toolkit("latent", run_dir, "--episodes", "1", "--clusters", "3", "--out", "latent.md", cwd=sweep).stdout
+    printed = toolkit(
+        "latent", run_dir, "--episodes", "1", "--clusters", "3", "--out", "latent.md", "--json", "latent.json", cwd=sweep
+    ).stdout
     rows = [line.split(" | ") for line in (sweep / "latent.md").read_text().splitlines() if line.startswith("| `")]
+    exact = json.loads((sweep / "latent.json").read_text())  # the same rows, unrounded
+    assert [(r["view"], f"{r['knn_agreement']:.3f}", f"{r['ami']:.3f}") for r in exact] == [
+        (r[1], r[6].split()[0], r[8].rstrip(" |")) for r in rows
+    ]
     assert [(("untrained" in r[0]), r[1]) for r in rows] == [
         (False, "same contexts"),
         (True, "same contexts"),
