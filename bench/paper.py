@@ -28,6 +28,8 @@ Studies (sweep folders under <campaign>/runs/sweeps/):
   rq3_masking     cpu_rq3_masking (cross_episode without masking) + cpu_rq3_slicing's within_episode, first_obs, zeros
   rq1_pendulum_p  cpu_rq1_pendulum_p: td3_gpt_pomdp on Pendulum-P-v1, four conditionings at context 10, obs_only at 1
   rq1_hopper_p    cpu_rq1_hopper_p: td3_gpt_pomdp on Hopper-P-v4, obs_only vs embed_concat
+  rq1_hopper_p_all cpu_rq1_hopper_p_all + cpu_rq1_hopper_p: td3_gpt_pomdp on Hopper-P-v4, every conditioning (study 7)
+  rq1_mdp         cpu_rq1_mdp: td3_gpt on HalfCheetah-v4, obs_only, embed_concat, interleaved, cross_attn (study 9)
   pomdp           cpu_compare_pomdp: td3_gpt_pomdp against td3_mlp, td3_lstm, td3_gtrxl, ppo_gru on HalfCheetah-P-v4
                   (study 6; its runs may sit in another worktree: --campaign)
   latent          t-SNE of h_t from cpu_compare_mujoco's td3_gpt HalfCheetah-v4 final model
@@ -80,6 +82,9 @@ def claim(text, env, a, b, kind, *measures):
 HC, HOP, HOP_P, PEN_P, HC_P = "HalfCheetah-v4", "Hopper-v4", "Hopper-P-v4", "Pendulum-P-v1", "HalfCheetah-P-v4"
 POMDP_BASELINES = ("td3_mlp", "td3_lstm", "td3_gtrxl", "ppo_gru")  # study 6's arms beside td3_gpt_pomdp
 EMBED, OBS = "conditioning=embed_concat", "conditioning=obs_only"
+HOP_P_OTHERS = tuple(  # study 7's conditionings beside study 4b's two
+    ["conditioning=interleaved"] + [f"conditioning=cross_attn+cross_attn_order={o}" for o in ("actions_query", "obs_query")]
+)
 # name -> its sweep folders (each with the (env, exp_name) of the records it takes, None: all), the runs its sweep
 # file(s) plan (sweeps/cpu_*.sh), what it is and the claims its verdicts test
 STUDIES = {
@@ -217,6 +222,46 @@ STUDIES = {
         what="Study 4b, RQ1 conditioning on a MuJoCo-POMDP (the paper's fig:exp_conditioning on Hopper-P-v4): td3_gpt_pomdp, "
         "obs_only against embed_concat at context 10, seeds 1 2 3, 50k steps (sweeps/cpu_rq1_hopper_p.sh)",
         claims=claim("EmbedConcat above ObsOnly", HOP_P, EMBED, OBS, "greater", "final", "best"),
+    ),
+    "rq1_hopper_p_all": dict(
+        sweeps=[("cpu_rq1_hopper_p_all", None), ("cpu_rq1_hopper_p", None)],
+        planned=15,
+        what="Study 7, RQ1 with every conditioning on a MuJoCo-POMDP (the paper's fig:exp_conditioning on Hopper-P-v4): "
+        "td3_gpt_pomdp at study 4b's setting, interleaved and cross_attn in both orders (sweeps/cpu_rq1_hopper_p_all.sh) "
+        "beside study 4b's obs_only and embed_concat runs, context 10, seeds 1 2 3, 50k steps",
+        claims=[
+            c
+            for other in HOP_P_OTHERS
+            for c in claim(f"EmbedConcat the best: above {other}", HOP_P, EMBED, other, "greater", "final", "best")
+        ]
+        + [
+            c
+            for other in HOP_P_OTHERS
+            for c in claim(
+                f"adding actions and rewards helps: {other} above ObsOnly", HOP_P, other, OBS, "greater", "final", "best"
+            )
+        ],
+    ),
+    "rq1_mdp": dict(
+        sweeps=[("cpu_rq1_mdp", None)],
+        planned=12,
+        what="Study 9, RQ1 conditioning on an MDP (the paper's fig:rq1_mdp on HalfCheetah-v4): td3_gpt with obs_only, "
+        "embed_concat, interleaved and cross_attn (actions query) at context 10, seeds 1 2 3, 60k steps "
+        "(sweeps/cpu_rq1_mdp.sh)",
+        claims=claim(
+            "ObsOnly suffices in an MDP, and EmbedConcat is strong there too: ObsOnly on par with EmbedConcat",
+            HC,
+            OBS,
+            EMBED,
+            "parity",
+            "final",
+            "best",
+        )
+        + [
+            c
+            for other in ("conditioning=interleaved", "conditioning=cross_attn")
+            for c in claim(f"ObsOnly suffices in an MDP: on par with {other}", HC, OBS, other, "parity", "final", "best")
+        ],
     ),
     "pomdp": dict(
         sweeps=[("cpu_compare_pomdp", None)],

@@ -430,6 +430,8 @@ def test_there_is_a_sweep_file_for_each_study():
         "cpu_rq1_pendulum_p",
         "cpu_rq1_hopper_p",
         "cpu_compare_pomdp",
+        "cpu_rq1_hopper_p_all",
+        "cpu_rq1_mdp",
     ):
         assert f"{study}.sh" in names
 
