@@ -373,6 +373,25 @@ def test_resume_continues_the_run(tmp_path, save_buffer, slicing):
     assert re.search(r"step 300/300 \| SPS \d+ \| ETA", second.stdout)
 
 
+def test_a_shorter_run_logs_the_start_of_a_longer_one(tmp_path):
+    """Nothing but the loop's end depends on --total-timesteps (no schedule, the buffer's size its own flag), so the
+    first N steps of a longer run are an N-step run: REPRODUCTION.md reads a study's longer runs at a shorter study's
+    budget. Every logged value up to N must be the same, bit for bit; only the clock's tags may differ."""
+    flags = ["--eval-freq", "100", "--sharing", "separate", "--slicing", "cross_episode"]
+    (tmp_path / "short").mkdir(), (tmp_path / "long").mkdir()
+    short = run_script(TD3_GPT, TINY + flags + ["--total-timesteps", "200"], tmp_path / "short")
+    long = run_script(TD3_GPT, TINY + flags + ["--total-timesteps", "300"], tmp_path / "long")
+    for res in (short, long):
+        assert res.returncode == 0, res.describe()
+    short_scalars, long_scalars = (read_scalars(event_files(res.run_dir())[0]) for res in (short, long))
+    clock = {"charts/SPS", "charts/update_time"}
+    assert set(short_scalars) == set(long_scalars)
+    for tag in set(short_scalars) - clock:
+        assert short_scalars[tag] == [(s, v) for s, v in long_scalars[tag] if s <= 200], tag
+    assert [s for s, _ in short_scalars["eval/episodic_return"]] == [100, 200]
+    assert max(s for s, _ in long_scalars["losses/qf1_loss"]) == 300  # the longer run went on
+
+
 def test_resume_mid_episode_starts_a_new_episode_in_the_buffer(tmp_path):
     """The resumed envs start fresh episodes: the stored stream must end its episode at the resume step."""
     # Pendulum's first episode runs steps 0..199; step 250 is 50 steps into the second one
