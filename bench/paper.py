@@ -86,7 +86,8 @@ HOP_P_OTHERS = tuple(  # study 7's conditionings beside study 4b's two
     ["conditioning=interleaved"] + [f"conditioning=cross_attn+cross_attn_order={o}" for o in ("actions_query", "obs_query")]
 )
 # name -> its sweep folders (each with the (env, exp_name) of the records it takes, None: all), the runs its sweep
-# file(s) plan (sweeps/cpu_*.sh), what it is and the claims its verdicts test
+# file(s) plan (sweeps/cpu_*.sh), what it is, the claims its verdicts test and, where it reads another study's longer
+# runs, the env step up to which every run is read (max_step: its budget)
 STUDIES = {
     "mujoco": dict(
         sweeps=[("cpu_compare_mujoco", None)],
@@ -762,11 +763,12 @@ def report(study, out, command, report_only, meta, written, notes):
         "records": meta,
     }
     ok = True
+    max_step = ["--max-step", str(spec["max_step"])] if spec.get("max_step") else []  # longer runs read at the budget
     if run_dirs:
         captured = io.StringIO()
         try:
             with contextlib.redirect_stdout(captured):
-                results_main(["report", rel(runs_dir), "--out", rel(report_dir)])
+                results_main(["report", rel(runs_dir), "--out", rel(report_dir)] + max_step)
         except SystemExit as e:  # e.g. a seed repeated within a group
             ok = False
             summary["error"] = f"python -m results report failed: {e}"
@@ -776,7 +778,7 @@ def report(study, out, command, report_only, meta, written, notes):
                 written.append(line[len("wrote ") :])
         if ok:
             print(captured.getvalue().split("\nwrote ")[0].rstrip())
-            runs = logs.load_runs([runs_dir])[0]
+            runs = logs.load_runs([runs_dir], max_step=spec.get("max_step"))[0]
             groups = logs.group_runs(runs)
             rows = json.loads(read(os.path.join(report_dir, "table.json")))
             summary["report"] = rel(report_dir)

@@ -19,7 +19,7 @@ GROUP_HELP = (
 
 
 def load(options):
-    runs, notes = logs.load_runs(options.paths, options.env)
+    runs, notes = logs.load_runs(options.paths, options.env, options.max_step)
     for note in notes:
         print(f"note: {note}", file=sys.stderr)
     if not runs:
@@ -170,6 +170,12 @@ def main(argv=None):
         p.add_argument("--out", required=out_required, help=out_help)
         p.add_argument("--group-by", default="auto", help=GROUP_HELP)
         p.add_argument("--env", nargs="+", help="only these env ids")
+        p.add_argument(
+            "--max-step",
+            type=int,
+            help="read every run up to this env step only, as if it had stopped there (compares runs of a longer "
+            "budget with a shorter one's: a longer run's first N steps are an N-step run)",
+        )
         return p
 
     p = logs_parser(

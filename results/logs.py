@@ -133,12 +133,17 @@ def load_run(run_dir):
     )
 
 
-def load_runs(paths, envs=None):
-    """The runs found under paths (optionally only those of the given env ids), and notes on what was left out."""
+def load_runs(paths, envs=None, max_step=None):
+    """The runs found under paths (optionally only those of the given env ids), and notes on what was left out.
+    max_step: every run read up to that env step only, as if it had stopped there (the first N steps of a longer run
+    are an N-step run: nothing in an agent but its loop's end depends on --total-timesteps)."""
     run_dirs, notes = find_run_dirs(paths)
     runs = [load_run(d) for d in run_dirs]
     if envs:
         runs = [r for r in runs if r.env in envs]
+    if max_step is not None:
+        for r in runs:
+            r.scalars = {tag: (s[s <= max_step], v[s <= max_step]) for tag, (s, v) in r.scalars.items()}
     return runs, notes
 
 

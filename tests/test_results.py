@@ -243,6 +243,20 @@ def test_report_on_known_logs(known):
         assert_png(out / f"{name}.png")
 
 
+def test_report_reads_every_run_up_to_max_step(known):
+    """--max-step reads the runs as if they had stopped there: evaluations 100 and 200 of 100, 200, 300."""
+    out = known / "report_200"
+    toolkit("report", "runs", "--out", str(out), "--max-step", "200", cwd=known)
+    rows = {(r["env"], r["group"]): r for r in json.loads((out / "table.json").read_text())}
+    got = rows[("Toy-v1", "agent_a")]["eval/episodic_return"]
+    final, _ = expected([EVAL[("agent_a", s)][1] for s in (1, 2, 3)])
+    best, _ = expected([max(EVAL[("agent_a", s)][:2]) for s in (1, 2, 3)])
+    assert got["steps"] == 200 and got["final"] == pytest.approx(final) and got["best"] == pytest.approx(best)
+    runs, _ = logs.load_runs([str(known / "runs")], max_step=200)
+    assert all(r.scalars[tag][0].max() <= 200 for r in runs for tag in r.scalars)
+    assert max(s.max() for r in logs.load_runs([str(known / "runs")])[0] for s, _ in r.scalars.values()) == 300
+
+
 def test_early_rewards_come_from_the_last_evaluation(known):
     runs, _ = logs.load_runs([str(known / "runs")], envs=["Toy-v1"])
     ks, values = figures.early_rewards([r for r in runs if r.exp_name == "agent_a"])
