@@ -22,6 +22,8 @@ at a fixed commit (--campaign). For each study this script
 
 Studies (sweep folders under <campaign>/runs/sweeps/):
   mujoco          cpu_compare_mujoco: td3_gpt, td3_mlp, td3_lstm on HalfCheetah-v4; td3_gpt, td3_mlp on Hopper-v4
+  mujoco_rest     cpu_compare_mujoco_rest: ppo_gpt, ppo_mlp, td3_gtrxl, ppo_gtrxl on HalfCheetah-v4 and Hopper-v4 at 75k,
+                  + cpu_compare_mujoco's td3_gpt and td3_mlp runs read up to 75k (study 8)
   rq2_sharing     cpu_rq2_sharing (shared, frozen, the ablation shared_detach_q) + cpu_compare_mujoco's td3_gpt
                   HalfCheetah-v4 runs (separate)
   rq3_slicing     cpu_rq3_slicing: td3_gpt on Hopper-v4, within_episode / cross_episode x first_obs, zeros / every_token
@@ -97,6 +99,27 @@ STUDIES = {
         claims=claim("TD3-GPT on par with TD3-MLP", HC, "td3_gpt", "td3_mlp", "parity", "final", "best")
         + claim("TD3-GPT on par with TD3-MLP", HOP, "td3_gpt", "td3_mlp", "parity", "final", "best")
         + claim("TD3-GPT on par with TD3-LSTM", HC, "td3_gpt", "td3_lstm", "parity", "final", "best"),
+    ),
+    "mujoco_rest": dict(
+        sweeps=[("cpu_compare_mujoco_rest", None)]
+        + [("cpu_compare_mujoco", (env, agent)) for env in (HC, HOP) for agent in ("td3_gpt", "td3_mlp")],
+        planned=36,
+        max_step=75000,
+        what="Study 8, the MuJoCo comparison's other rows (the paper's TD3 MuJoCo figure: PPO with GPT and MLP, GTrXL "
+        "with TD3 and PPO): ppo_gpt, ppo_mlp, td3_gtrxl and ppo_gtrxl on HalfCheetah-v4 and Hopper-v4, seeds 1 2 3, "
+        "75k steps (PPO: 36 rollouts of 2048, 73728) (sweeps/cpu_compare_mujoco_rest.sh), against study mujoco's "
+        "td3_gpt and td3_mlp runs read up to 75k",
+        claims=[
+            c
+            for env in (HC, HOP)
+            for a, b, text in (
+                ("td3_gpt", "ppo_gpt", "PPO fails to train GPT: td3_gpt above ppo_gpt"),
+                ("td3_mlp", "ppo_mlp", "PPO fails to train an MLP: td3_mlp above ppo_mlp"),
+                ("td3_gpt", "td3_gtrxl", "GTrXL performs poorly with TD3: td3_gpt above td3_gtrxl"),
+                ("td3_gpt", "ppo_gtrxl", "GTrXL performs poorly with PPO: td3_gpt above ppo_gtrxl"),
+            )
+            for c in claim(text, env, a, b, "greater", "final", "best")
+        ],
     ),
     "rq2_sharing": dict(
         sweeps=[("cpu_rq2_sharing", None), ("cpu_compare_mujoco", SEPARATE)],

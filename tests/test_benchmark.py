@@ -432,6 +432,7 @@ def test_there_is_a_sweep_file_for_each_study():
         "cpu_compare_pomdp",
         "cpu_rq1_hopper_p_all",
         "cpu_rq1_mdp",
+        "cpu_compare_mujoco_rest",
     ):
         assert f"{study}.sh" in names
 
