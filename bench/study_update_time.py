@@ -1,0 +1,110 @@
+"""Update time of the arms of REPRODUCTION.md's planned studies (8 and 11) that had none, and what a run would cost.
+
+Each arm runs a short real run on HalfCheetah-v4 (its study's main env; an MLP's or a GTrXL's update barely depends on
+the env's shapes) on one torch thread, as the campaign's runs do, and this reads the charts/update_time it logs
+(seconds of update per env step; the first log window, which holds one-off warm-up, is left out). td3_gpt.py at its
+paper size runs in the same call as the anchor: the machine is shared and noisy, so each arm is also given as a ratio
+to it. The estimate of a run's hours is REPRODUCTION.md's: updates x 1.3 x update time, where the factor 1.3 (env
+steps and evaluations on top of the updates, both cores busy) is what study 1's finished runs took; a TD3 run updates
+from its learning start (10000) to its budget, a PPO run at every env step's share of each rollout.
+
+    python bench/study_update_time.py          # writes bench/results/study_update_time.md
+"""
+
+import argparse
+import datetime
+import os
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+from benchlib import REPO, provenance
+
+LEARNING_STARTS = 10000  # the campaign's
+OVERHEAD = 1.3  # REPRODUCTION.md's factor: a run's wall time over its updates' time, both cores busy
+MAX_HOURS = 2.5  # every campaign run must finish within about this much of one core
+TD3_SHORT = ["--learning-starts", "200", "--log-freq", "100", "--buffer-size", "20000"]
+PPO_SHORT = ["--total-timesteps", "6144"]  # 3 rollouts of 2048: 3 log windows
+# (study, arm, script, flags, the study's budget, updates timed): arm names as the studies' sweeps name them
+ARMS = [
+    ("anchor", "td3_gpt (paper size, study 1)", "td3_gpt.py", [], 100000, 400),
+    ("8", "td3_gtrxl", "baselines/td3_gtrxl.py", [], 75000, 400),
+    ("8", "ppo_gpt", "ppo_gpt.py", [], 75000, None),
+    ("8", "ppo_mlp", "baselines/ppo_mlp.py", [], 75000, None),
+    ("8", "ppo_gtrxl", "baselines/ppo_gtrxl.py", [], 75000, None),
+    ("11", "td3_gpt --model-size 51k", "td3_gpt.py", ["--model-size", "51k"], 100000, 400),
+    ("11", "td3_mlp (default: 2 x 256, study 1)", "baselines/td3_mlp.py", [], 100000, 400),
+    ("11", "td3_mlp --model-size 51k", "baselines/td3_mlp.py", ["--model-size", "51k"], 100000, 400),
+    ("11", "td3_mlp --model-size 320k", "baselines/td3_mlp.py", ["--model-size", "320k"], 100000, 400),
+    ("11", "td3_mlp --model-size 1m", "baselines/td3_mlp.py", ["--model-size", "1m"], 100000, 300),
+    ("11", "td3_mlp --model-size 5m", "baselines/td3_mlp.py", ["--model-size", "5m"], 100000, 100),
+    ("11", "td3_mlp --encoder shared", "baselines/td3_mlp.py", ["--encoder", "shared"], 100000, 400),
+    ("11", "td3_mlp --encoder separate", "baselines/td3_mlp.py", ["--encoder", "separate"], 100000, 400),
+    ("11", "td3_mlp --encoder frozen", "baselines/td3_mlp.py", ["--encoder", "frozen"], 100000, 400),
+]
+
+
+def update_time(script, flags, updates):
+    """The median over a short run's log windows (the first left out) of charts/update_time, and the windows read."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    short = PPO_SHORT if updates is None else TD3_SHORT + ["--total-timesteps", str(200 + updates)]
+    with tempfile.TemporaryDirectory() as work:
+        cmd = [sys.executable, os.path.join(REPO, script), "--env-id", "HalfCheetah-v4", "--eval-freq", "0"]
+        cmd += ["--eval-episodes", "1", "--no-cuda", *short, *flags]
+        subprocess.run(cmd, cwd=work, env=dict(os.environ, OMP_NUM_THREADS="1"), check=True, capture_output=True)
+        run = os.path.join(work, "runs", os.listdir(os.path.join(work, "runs"))[0])
+        acc = EventAccumulator(run)
+        acc.Reload()
+        values = [e.value for e in acc.Scalars("charts/update_time")][1:]
+    return float(np.median(values)), len(values)
+
+
+def hours(seconds_per_step, budget, ppo):
+    updated_steps = budget if ppo else budget - LEARNING_STARTS
+    return updated_steps * OVERHEAD * seconds_per_step / 3600
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", default=os.path.join(REPO, "bench", "results", "study_update_time.md"))
+    parser.add_argument("--only", nargs="+", help="only the arms whose name starts with one of these")
+    opts = parser.parse_args()
+    arms = [a for a in ARMS if a[0] == "anchor" or not opts.only or any(a[1].startswith(o) for o in opts.only)]
+    rows, anchor = [], None
+    for study, arm, script, flags, budget, updates in arms:
+        seconds, windows = update_time(script, flags, updates)
+        anchor = seconds if study == "anchor" else anchor
+        h = hours(seconds, budget, updates is None)
+        rows.append((study, arm, seconds, windows, seconds / anchor, budget, h))
+        print(
+            f"{arm}: {seconds * 1000:.1f} ms per env step ({windows} windows), a {budget}-step run about {h:.2f} h", flush=True
+        )
+    lines = [
+        "# Update time of the planned studies' arms",
+        "",
+        "charts/update_time (ms of update per env step) of a short HalfCheetah-v4 run on one thread, the median over its "
+        "log windows but the first; ratio: to td3_gpt.py's in this call. Hours: a run of the study's budget, "
+        f"updates x {OVERHEAD} x update time (REPRODUCTION.md's estimate); runs over {MAX_HOURS} h of a core do not fit "
+        "a session here.",
+        "",
+        "| study | arm | update (ms per env step) | windows | / td3_gpt | budget | hours a run (estimate) | fits |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for (study, arm, seconds, windows, ratio, budget, h), (*_, updates) in zip(rows, arms):
+        fits = "yes" if h <= MAX_HOURS else "no"
+        if updates is None:  # PPO: env steps and evaluations, not updates, take most of a run
+            h = f"{h:.2f} of updates (study 6's ppo_gru runs of 73728 steps took 11-16 min)"
+        else:
+            h = f"{h:.2f}"
+        lines.append(f"| {study} | {arm} | {seconds * 1000:.1f} | {windows} | {ratio:.2f} | {budget} | {h} | {fits} |")
+    command = "python bench/study_update_time.py" + (f" --only {' '.join(opts.only)}" if opts.only else "")
+    lines += [""] + provenance(command, 1)
+    with open(opts.out, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print(f"\ncommand: {command}\nwrote {os.path.relpath(opts.out, REPO)} ({datetime.date.today()})")
+
+
+if __name__ == "__main__":
+    main()
