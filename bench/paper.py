@@ -32,6 +32,9 @@ Studies (sweep folders under <campaign>/runs/sweeps/):
   rq1_hopper_p    cpu_rq1_hopper_p: td3_gpt_pomdp on Hopper-P-v4, obs_only vs embed_concat
   rq1_hopper_p_all cpu_rq1_hopper_p_all + cpu_rq1_hopper_p: td3_gpt_pomdp on Hopper-P-v4, every conditioning (study 7)
   rq1_mdp         cpu_rq1_mdp: td3_gpt on HalfCheetah-v4, obs_only, embed_concat, interleaved, cross_attn (study 9)
+  appb_scaling    cpu_appb_scaling: td3_mlp at 51k, 320k, 1m and td3_gpt at 51k, HalfCheetah-v4 and Hopper-v4, 50k, +
+                  cpu_compare_mujoco's td3_gpt and td3_mlp runs read up to 50k (study 11a)
+  appb_mlp_sharing cpu_appb_mlp_sharing: td3_mlp --encoder on HalfCheetah-v4, Pusher-v5, Reacher-v5 (study 11b)
   pomdp           cpu_compare_pomdp: td3_gpt_pomdp against td3_mlp, td3_lstm, td3_gtrxl, ppo_gru on HalfCheetah-P-v4
                   (study 6; its runs may sit in another worktree: --campaign)
   latent          t-SNE of h_t from cpu_compare_mujoco's td3_gpt HalfCheetah-v4 final model
@@ -84,6 +87,7 @@ def claim(text, env, a, b, kind, *measures):
 HC, HOP, HOP_P, PEN_P, HC_P = "HalfCheetah-v4", "Hopper-v4", "Hopper-P-v4", "Pendulum-P-v1", "HalfCheetah-P-v4"
 POMDP_BASELINES = ("td3_mlp", "td3_lstm", "td3_gtrxl", "ppo_gru")  # study 6's arms beside td3_gpt_pomdp
 EMBED, OBS = "conditioning=embed_concat", "conditioning=obs_only"
+MLP_51K, MLP_320K, MLP_1M = (f"model_size={m}" for m in ("51k", "320k", "1m"))  # study 11a's presets
 HOP_P_OTHERS = tuple(  # study 7's conditionings beside study 4b's two
     ["conditioning=interleaved"] + [f"conditioning=cross_attn+cross_attn_order={o}" for o in ("actions_query", "obs_query")]
 )
@@ -285,6 +289,48 @@ STUDIES = {
             c
             for other in ("conditioning=interleaved", "conditioning=cross_attn")
             for c in claim(f"ObsOnly suffices in an MDP: on par with {other}", HC, OBS, other, "parity", "final", "best")
+        ],
+    ),
+    "appb_scaling": dict(
+        sweeps=[("cpu_appb_scaling", None)]
+        + [("cpu_compare_mujoco", (env, agent)) for env in (HC, HOP) for agent in ("td3_gpt", "td3_mlp")],
+        planned=36,
+        max_step=50000,
+        what="Study 11a, App. B scaling (the paper's fig:exp_2): td3_mlp at the --model-size presets 51k, 320k and 1m and "
+        "td3_gpt at 51k on HalfCheetah-v4 and Hopper-v4, seeds 1 2 3, 50k steps (sweeps/cpu_appb_scaling.sh), with "
+        "study mujoco's td3_gpt (the 320k preset) and td3_mlp (2 x 256) runs read up to 50k",
+        claims=[
+            c
+            for env in (HC, HOP)
+            for a, b, text in (
+                (f"td3_mlp+{MLP_51K}", f"td3_mlp+{MLP_1M}", "MLPs degrade when scaled up: td3_mlp 51k above 1m"),
+                (f"td3_mlp+{MLP_320K}", f"td3_mlp+{MLP_1M}", "MLPs degrade when scaled up: td3_mlp 320k above 1m"),
+                ("td3_gpt", f"td3_mlp+{MLP_320K}", "transformers scale better: td3_gpt above td3_mlp at 320k"),
+                ("td3_gpt", f"td3_mlp+{MLP_1M}", "transformers scale better: td3_gpt 320k above td3_mlp 1m"),
+            )
+            for c in claim(text, env, a, b, "greater", "final", "best")
+        ],
+    ),
+    "appb_mlp_sharing": dict(
+        sweeps=[("cpu_appb_mlp_sharing", None), ("cpu_compare_mujoco", (HC, "td3_mlp"))],
+        planned=36,
+        what="Study 11b, App. B sharing with an MLP encoder (the paper's fig:exp_4): td3_mlp with --encoder shared, "
+        "separate and frozen on HalfCheetah-v4, Pusher-v5 and Reacher-v5, and without an encoder on Pusher-v5 and "
+        "Reacher-v5 (HalfCheetah-v4's: study mujoco's td3_mlp runs), seeds 1 2 3, 100k steps "
+        "(sweeps/cpu_appb_mlp_sharing.sh)",
+        claims=[
+            c
+            for env in (HC, "Pusher-v5", "Reacher-v5")
+            for b in ("separate", "frozen")
+            for c in claim(
+                f"sharing an MLP encoder without freezing degrades learning: {b} above shared",
+                env,
+                f"encoder={b}",
+                "encoder=shared",
+                "greater",
+                "final",
+                "best",
+            )
         ],
     ),
     "pomdp": dict(
@@ -548,6 +594,8 @@ def group_name(study, label, runs):
         return (run.args.get("sharing") or dict(logs.grid_labels(run.exp_name)).get("sharing", "separate")) + suffix
     if study in ("rq3_slicing", "rq3_masking") and logs.grid_labels(run.exp_name):
         return "+".join(v for _, v in logs.grid_labels(run.exp_name)) + suffix
+    if study == "appb_scaling":  # two agents at one preset: the agent stays in the name
+        return label
     return label.split("+", 1)[1] if "+" in run.exp_name else label
 
 

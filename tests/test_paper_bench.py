@@ -73,6 +73,7 @@ def write_record(campaign, sweep, env, exp, seed, run, exit_code, seconds):
             f.write(text + "\n")
 
 
+HC = "HalfCheetah-v4"
 SHARING = {"separate": 1.0, "shared": 2.0, "frozen": 0.5}  # scale of the grad norms
 SLICING = {"within_episode": 1.0, "cross_episode+first_obs": 1.5, "every_token": 3.0}  # scale of the update time
 
@@ -520,3 +521,35 @@ def test_latent_contrasts_get_the_rules_verdicts(tmp_path):
     assert "| training | 3 | `td3_gpt+sharing=shared` | 30.0 | 0.600 (0.200) | 0.100 | 0.100 | abc1234 |" in md
     assert "| conditioning | 1 | untrained (fresh weights) | 10.0 | 0.500 (0.200) | 0.100 | 0.100 | - |" in md
     assert md.count("**not measured**") == 2 and md.count("**holds**") == 3
+
+
+def test_a_study_reads_another_studys_longer_runs_up_to_its_budget(tmp_path):
+    """Study appb_scaling (50k) reads study mujoco's 100k td3_gpt runs up to 50k: their evaluations after 50k never
+    count. Its groups keep the agent in their names (two agents run the 51k preset)."""
+    root = str(tmp_path / "campaign")
+    evals = {("td3_gpt", 50000): 40.0, ("td3_gpt", 100000): 9000.0, ("td3_mlp+model_size=51k", 50000): 30.0}
+    for seed in (1, 2):
+        for exp, sweep, steps in (
+            ("td3_gpt", "cpu_compare_mujoco", (50000, 100000)),
+            ("td3_mlp+model_size=51k", "cpu_appb_scaling", (50000,)),
+        ):
+            run = os.path.join(root, "runs", f"{HC}__{exp}__{seed}__{1700000000 + seed}")
+            writer = SummaryWriter(run)
+            args = dict(exp_name=exp, seed=seed, env_id=HC, learning_starts=10000)
+            writer.add_text("hyperparameters", "|param|value|\n|-|-|\n%s" % "\n".join(f"|{k}|{v}|" for k, v in args.items()))
+            writer.add_scalar("eval/episodic_return", 1.0, 5000)
+            for step in steps:
+                writer.add_scalar("eval/episodic_return", evals[(exp, step)] + seed, step)
+            writer.close()
+            write_record(root, sweep, HC, exp, seed, run, 0, 100)
+    out = str(tmp_path / "out")
+    paper("--campaign", root, "--out", out, "--study", "appb_scaling")
+    s = summary(out, "appb_scaling")
+    groups = {g["name"]: g for g in s["groups"]}
+    assert set(groups) == {"td3_gpt", "td3_mlp+model_size=51k"}
+    assert groups["td3_gpt"]["steps"] == 50000 and groups["td3_gpt"]["final"]["mean"] == pytest.approx(41.5)
+    assert groups["td3_gpt"]["best"]["mean"] == pytest.approx(41.5)  # not 9001.5, at 100k
+    with open(os.path.join(out, "appb_scaling", "table.json")) as f:
+        assert {r["group"]: r["eval/episodic_return"]["final"] for r in json.load(f)}["td3_gpt"] == pytest.approx(41.5)
+    v = [v for v in s["verdicts"] if v["a"] == "td3_gpt" and v["measure"] == "final" and v["env"] == HC]
+    assert v and all(x["values_a"] == [41.0, 42.0] for x in v)
