@@ -3,10 +3,11 @@
 Each arm runs a short real run on HalfCheetah-v4 (its study's main env; an MLP's or a GTrXL's update barely depends on
 the env's shapes) on one torch thread, as the campaign's runs do, and this reads the charts/update_time it logs
 (seconds of update per env step; the first log window, which holds one-off warm-up, is left out). td3_gpt.py at its
-paper size runs in the same call as the anchor: the machine is shared and noisy, so each arm is also given as a ratio
-to it. The estimate of a run's hours is REPRODUCTION.md's: updates x 1.3 x update time, where the factor 1.3 (env
-steps and evaluations on top of the updates, both cores busy) is what study 1's finished runs took; a TD3 run updates
-from its learning start (10000) to its budget, a PPO run at every env step's share of each rollout.
+paper size runs in the same call as the anchor: the machine is shared and noisy, so each arm is given as a ratio to
+it, and a run's hours are estimated from that ratio and what study 1's finished td3_gpt runs took in the campaign
+(1.3 h for 100k steps, 90k of them updated, both cores busy): ratio x 1.3 h x updated steps / 90000, where a TD3 run
+updates from its learning start (10000) to its budget. A PPO run's hours are mostly env steps and evaluations, which
+this does not time.
 
     python bench/study_update_time.py          # writes bench/results/study_update_time.md
 """
@@ -22,9 +23,9 @@ import numpy as np
 from benchlib import REPO, provenance
 
 LEARNING_STARTS = 10000  # the campaign's
-OVERHEAD = 1.3  # REPRODUCTION.md's factor: a run's wall time over its updates' time, both cores busy
+TD3_GPT_HOURS, TD3_GPT_UPDATED = 1.3, 90000  # study 1's td3_gpt runs: hours a 100k run, steps updated
 MAX_HOURS = 2.5  # every campaign run must finish within about this much of one core
-TD3_SHORT = ["--learning-starts", "200", "--log-freq", "100", "--buffer-size", "20000"]
+TD3_SHORT = ["--learning-starts", "200", "--buffer-size", "20000"]  # and 4 log windows of the timed updates
 PPO_SHORT = ["--total-timesteps", "6144"]  # 3 rollouts of 2048: 3 log windows
 # (study, arm, script, flags, the study's budget, updates timed): arm names as the studies' sweeps name them
 ARMS = [
@@ -33,15 +34,15 @@ ARMS = [
     ("8", "ppo_gpt", "ppo_gpt.py", [], 75000, None),
     ("8", "ppo_mlp", "baselines/ppo_mlp.py", [], 75000, None),
     ("8", "ppo_gtrxl", "baselines/ppo_gtrxl.py", [], 75000, None),
-    ("11", "td3_gpt --model-size 51k", "td3_gpt.py", ["--model-size", "51k"], 100000, 400),
-    ("11", "td3_mlp (default: 2 x 256, study 1)", "baselines/td3_mlp.py", [], 100000, 400),
-    ("11", "td3_mlp --model-size 51k", "baselines/td3_mlp.py", ["--model-size", "51k"], 100000, 400),
-    ("11", "td3_mlp --model-size 320k", "baselines/td3_mlp.py", ["--model-size", "320k"], 100000, 400),
-    ("11", "td3_mlp --model-size 1m", "baselines/td3_mlp.py", ["--model-size", "1m"], 100000, 300),
-    ("11", "td3_mlp --model-size 5m", "baselines/td3_mlp.py", ["--model-size", "5m"], 100000, 100),
-    ("11", "td3_mlp --encoder shared", "baselines/td3_mlp.py", ["--encoder", "shared"], 100000, 400),
-    ("11", "td3_mlp --encoder separate", "baselines/td3_mlp.py", ["--encoder", "separate"], 100000, 400),
-    ("11", "td3_mlp --encoder frozen", "baselines/td3_mlp.py", ["--encoder", "frozen"], 100000, 400),
+    ("11a", "td3_gpt --model-size 51k", "td3_gpt.py", ["--model-size", "51k"], 50000, 400),
+    ("11a", "td3_mlp (default: 2 x 256, study 1)", "baselines/td3_mlp.py", [], 50000, 400),
+    ("11a", "td3_mlp --model-size 51k", "baselines/td3_mlp.py", ["--model-size", "51k"], 50000, 400),
+    ("11a", "td3_mlp --model-size 320k", "baselines/td3_mlp.py", ["--model-size", "320k"], 50000, 400),
+    ("11a", "td3_mlp --model-size 1m", "baselines/td3_mlp.py", ["--model-size", "1m"], 50000, 300),
+    ("11a", "td3_mlp --model-size 5m", "baselines/td3_mlp.py", ["--model-size", "5m"], 50000, 200),
+    ("11b", "td3_mlp --encoder shared", "baselines/td3_mlp.py", ["--encoder", "shared"], 100000, 400),
+    ("11b", "td3_mlp --encoder separate", "baselines/td3_mlp.py", ["--encoder", "separate"], 100000, 400),
+    ("11b", "td3_mlp --encoder frozen", "baselines/td3_mlp.py", ["--encoder", "frozen"], 100000, 400),
 ]
 
 
@@ -49,7 +50,11 @@ def update_time(script, flags, updates):
     """The median over a short run's log windows (the first left out) of charts/update_time, and the windows read."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    short = PPO_SHORT if updates is None else TD3_SHORT + ["--total-timesteps", str(200 + updates)]
+    short = (
+        PPO_SHORT
+        if updates is None
+        else TD3_SHORT + ["--total-timesteps", str(200 + updates), "--log-freq", str(updates // 4)]
+    )
     with tempfile.TemporaryDirectory() as work:
         cmd = [sys.executable, os.path.join(REPO, script), "--env-id", "HalfCheetah-v4", "--eval-freq", "0"]
         cmd += ["--eval-episodes", "1", "--no-cuda", *short, *flags]
@@ -61,9 +66,9 @@ def update_time(script, flags, updates):
     return float(np.median(values)), len(values)
 
 
-def hours(seconds_per_step, budget, ppo):
+def hours(ratio, budget, ppo):
     updated_steps = budget if ppo else budget - LEARNING_STARTS
-    return updated_steps * OVERHEAD * seconds_per_step / 3600
+    return ratio * TD3_GPT_HOURS * updated_steps / TD3_GPT_UPDATED
 
 
 def main():
@@ -76,7 +81,7 @@ def main():
     for study, arm, script, flags, budget, updates in arms:
         seconds, windows = update_time(script, flags, updates)
         anchor = seconds if study == "anchor" else anchor
-        h = hours(seconds, budget, updates is None)
+        h = hours(seconds / anchor, budget, updates is None)
         rows.append((study, arm, seconds, windows, seconds / anchor, budget, h))
         print(
             f"{arm}: {seconds * 1000:.1f} ms per env step ({windows} windows), a {budget}-step run about {h:.2f} h", flush=True
@@ -85,9 +90,9 @@ def main():
         "# Update time of the planned studies' arms",
         "",
         "charts/update_time (ms of update per env step) of a short HalfCheetah-v4 run on one thread, the median over its "
-        "log windows but the first; ratio: to td3_gpt.py's in this call. Hours: a run of the study's budget, "
-        f"updates x {OVERHEAD} x update time (REPRODUCTION.md's estimate); runs over {MAX_HOURS} h of a core do not fit "
-        "a session here.",
+        "log windows but the first; ratio: to td3_gpt.py's in this call. Hours: a run of the study's budget, the ratio x "
+        f"{TD3_GPT_HOURS} h (study 1's td3_gpt runs of 100k, both cores busy) x updated steps / {TD3_GPT_UPDATED}; runs "
+        f"over {MAX_HOURS} h of a core do not fit a session here.",
         "",
         "| study | arm | update (ms per env step) | windows | / td3_gpt | budget | hours a run (estimate) | fits |",
         "|---|---|---|---|---|---|---|---|",
