@@ -524,14 +524,14 @@ def test_latent_contrasts_get_the_rules_verdicts(tmp_path):
 
 
 def test_a_study_reads_another_studys_longer_runs_up_to_its_budget(tmp_path):
-    """Study appb_scaling (50k) reads study mujoco's 100k td3_gpt runs up to 50k: their evaluations after 50k never
-    count. Its groups keep the agent in their names (two agents run the 51k preset)."""
+    """Study mujoco_rest (75k) reads study mujoco's 100k td3_gpt runs up to 75k: their evaluations after 75k never
+    count, in the report's table or in the verdicts."""
     root = str(tmp_path / "campaign")
-    evals = {("td3_gpt", 50000): 40.0, ("td3_gpt", 100000): 9000.0, ("td3_mlp+model_size=51k", 50000): 30.0}
+    evals = {("td3_gpt", 75000): 40.0, ("td3_gpt", 100000): 9000.0, ("ppo_gpt", 73728): 30.0}
     for seed in (1, 2):
         for exp, sweep, steps in (
-            ("td3_gpt", "cpu_compare_mujoco", (50000, 100000)),
-            ("td3_mlp+model_size=51k", "cpu_appb_scaling", (50000,)),
+            ("td3_gpt", "cpu_compare_mujoco", (75000, 100000)),
+            ("ppo_gpt", "cpu_compare_mujoco_rest", (73728,)),
         ):
             run = os.path.join(root, "runs", f"{HC}__{exp}__{seed}__{1700000000 + seed}")
             writer = SummaryWriter(run)
@@ -543,13 +543,13 @@ def test_a_study_reads_another_studys_longer_runs_up_to_its_budget(tmp_path):
             writer.close()
             write_record(root, sweep, HC, exp, seed, run, 0, 100)
     out = str(tmp_path / "out")
-    paper("--campaign", root, "--out", out, "--study", "appb_scaling")
-    s = summary(out, "appb_scaling")
+    paper("--campaign", root, "--out", out, "--study", "mujoco_rest")
+    s = summary(out, "mujoco_rest")
     groups = {g["name"]: g for g in s["groups"]}
-    assert set(groups) == {"td3_gpt", "td3_mlp+model_size=51k"}
-    assert groups["td3_gpt"]["steps"] == 50000 and groups["td3_gpt"]["final"]["mean"] == pytest.approx(41.5)
+    assert set(groups) == {"td3_gpt", "ppo_gpt"}
+    assert groups["td3_gpt"]["steps"] == 75000 and groups["td3_gpt"]["final"]["mean"] == pytest.approx(41.5)
     assert groups["td3_gpt"]["best"]["mean"] == pytest.approx(41.5)  # not 9001.5, at 100k
-    with open(os.path.join(out, "appb_scaling", "table.json")) as f:
+    with open(os.path.join(out, "mujoco_rest", "table.json")) as f:
         assert {r["group"]: r["eval/episodic_return"]["final"] for r in json.load(f)}["td3_gpt"] == pytest.approx(41.5)
-    v = [v for v in s["verdicts"] if v["a"] == "td3_gpt" and v["measure"] == "final" and v["env"] == HC]
-    assert v and all(x["values_a"] == [41.0, 42.0] for x in v)
+    (v,) = [v for v in s["verdicts"] if v["b"] == "ppo_gpt" and v["measure"] == "final" and v["env"] == HC]
+    assert v["values_a"] == [41.0, 42.0] and v["values_b"] == [31.0, 32.0] and v["verdict"] == "holds"
