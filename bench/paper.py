@@ -1054,6 +1054,19 @@ def model_runs(campaign, sweep, only):
     return found
 
 
+def copy_run(r, dest_root, written):
+    """A finished record's run: its event files and record.json into dest_root/<run folder>/ (as collect copies)."""
+    dest = os.path.join(dest_root, os.path.basename(os.path.normpath(r["run_dir"])))
+    for f in event_files(r["run_dir"]):
+        src, dst = os.path.join(r["run_dir"], f), os.path.join(dest, f)
+        if not (os.path.isfile(dst) and os.path.getsize(dst) == os.path.getsize(src)):
+            os.makedirs(os.path.dirname(dst), exist_ok=True)
+            shutil.copy2(src, dst)
+            written.append(dst)
+    record = {k: r[k] for k in ("sweep", "record", "cmd", "seconds", "exit_code", "host", "run_dir", "commit")}
+    write_json(os.path.join(dest, "record.json"), record, written, only_if_changed=True)
+
+
 def latent_contrasts(campaign, folder, report_only, written, notes):
     """Study 5's h-space contrasts (STUDIES["latent"]["contrasts"]), one python -m results latent per contrast and
     seed into <folder>/contrast_<name>_<seed>.json (its rows and how they were made), rerun only where a model
@@ -1065,6 +1078,8 @@ def latent_contrasts(campaign, folder, report_only, written, notes):
             found = [model_runs(campaign, sweep, only) for sweep, only in models]
             for seed in sorted(set.intersection(*(set(f) for f in found))):
                 paths = [f[seed][0] for f in found]
+                for f in found:  # the models' runs, as the studies' finished runs are kept (a model reruns a study's seed)
+                    copy_run(f[seed][1], os.path.join(os.path.dirname(folder), "runs", "latent"), written)
                 key = [{"model": m, "size": os.stat(m).st_size, "mtime": int(os.stat(m).st_mtime)} for m in paths]
                 path = os.path.join(folder, f"contrast_{name}_{seed}.json")
                 if (json.loads(read(path) or "null") or {}).get("key") == key:

@@ -553,3 +553,45 @@ def test_a_study_reads_another_studys_longer_runs_up_to_its_budget(tmp_path):
         assert {r["group"]: r["eval/episodic_return"]["final"] for r in json.load(f)}["td3_gpt"] == pytest.approx(41.5)
     (v,) = [v for v in s["verdicts"] if v["b"] == "ppo_gpt" and v["measure"] == "final" and v["env"] == HC]
     assert v["values_a"] == [41.0, 42.0] and v["values_b"] == [31.0, 32.0] and v["verdict"] == "holds"
+
+
+TINY_TD3_GPT = ["--total-timesteps", "300", "--learning-starts", "100", "--batch-size", "16", "--buffer-size", "1000"]
+TINY_TD3_GPT += ["--eval-freq", "0", "--eval-episodes", "1", "--d-model", "16", "--n-head", "2", "--d-ff", "32"]
+TINY_TD3_GPT += ["--head-hidden", "32", "--context-len", "4", "--no-cuda", "--save-model", "--env-id", HC, "--seed", "1"]
+
+
+def test_latent_contrast_from_a_campaigns_models(tmp_path):
+    """From real (tiny) td3_gpt and shared runs of the campaign: the training contrast of seed 1 is measured with python
+    -m results latent (three rows on the first model's contexts), and both runs' event files are kept beside it."""
+    root = str(tmp_path / "campaign")
+    for exp, sweep, extra in (
+        ("td3_gpt", "cpu_compare_mujoco", []),
+        ("td3_gpt+sharing=shared", "cpu_rq2_sharing", ["--sharing", "shared", "--exp-name", "td3_gpt+sharing=shared"]),
+    ):
+        cwd = os.path.join(root, "work_" + sweep)
+        os.makedirs(cwd)
+        proc = subprocess.run(
+            [sys.executable, os.path.join(REPO, "td3_gpt.py"), *TINY_TD3_GPT, *extra],
+            cwd=cwd,
+            env=ENV,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        (run,) = glob.glob(os.path.join(cwd, "runs", "*"))
+        write_record(root, sweep, HC, exp, 1, run, 0, 10)
+    out = str(tmp_path / "out")
+    paper("--campaign", root, "--out", out, "--study", "latent")
+    s = summary(out, "latent")
+    (c,) = s["contrasts"]
+    assert (c["contrast"], c["seed"]) == ("training", 1) and c["command"].startswith("python -m results latent ")
+    with open(os.path.join(out, "latent", "contrast_training_1.json")) as f:
+        rows = [r for r in json.load(f)["rows"] if r["view"] == "same contexts"]
+    assert [r["exp_name"] for r in rows] == ["td3_gpt", "td3_gpt+sharing=shared", "td3_gpt"]
+    assert "untrained" in rows[2]["path"] and len({r["knn_chance"] for r in rows}) == 1  # one set of labels
+    kept = sorted(os.listdir(os.path.join(out, "runs", "latent")))
+    assert len(kept) == 2 and all(glob.glob(os.path.join(out, "runs", "latent", k, "events.out.tfevents.*")) for k in kept)
+    assert not glob.glob(os.path.join(out, "runs", "latent", "*", "*.cleanrl_model"))
+    v = [v for v in s["verdicts"] if v["measure"] == "knn_agreement" and v["b"] == "untrained"]
+    assert v[0]["values_a"] == [rows[0]["knn_agreement"]] and v[0]["verdict"] == "not measured"  # one seed
