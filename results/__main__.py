@@ -93,7 +93,7 @@ def cmd_table(options):
         with open(options.out, "w") as f:
             f.write(text)
         with open(os.path.splitext(options.out)[0] + ".json", "w") as f:
-            json.dump(rows, f, indent=1, default=float)  # numpy scalars among the infos
+            json.dump(rows, f, indent=1)
     print(text)
 
 
