@@ -865,6 +865,20 @@ def report(study, out, command, report_only, meta, written, notes):
     return ok
 
 
+def verdict_table(verdicts, measure_label, digits=None, env=True):
+    """A summary's verdict table in markdown lines: each claim's arms, their means over seeds (fmt's digits), d and its
+    standard error (3 decimals, 1 from |d| = 10), the verdict; measure_label names a verdict's measure."""
+    cols = ["claim"] + ["env"] * env + ["measure", "A", "B", "A (seeds)", "B (seeds)", "d ± s.e.", "verdict"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for v in verdicts:
+        seeds = lambda m, k: f"{fmt(m, digits)} ({','.join(str(x) for x in v[k])})" if m else "-"  # noqa: E731
+        d = "-" if v["verdict"] == verdict.NOT_MEASURED else verdict.fmt(v, 3 if abs(v["d"]) < 10 else 1)
+        cells = [v["claim"]] + [v["env"]] * env + [measure_label(v["measure"]), v["a"], v["b"]]
+        cells += [seeds(v["mean_a"], "seeds_a"), seeds(v["mean_b"], "seeds_b"), d, f"**{v['verdict']}**"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 def summary_md(s, command, report_dir):
     lines = [f"# {s['study']}", "", s["what"] + ".", "", f"Runs: {s['status']}."]
     meta = s.get("records")
@@ -974,16 +988,7 @@ def summary_md(s, command, report_dir):
             "not resolved when d > 0 otherwise, and no difference detected when d ≤ 0 otherwise; a parity claim is no "
             "difference detected or (resolved) does not hold; an arm with fewer than 2 seeds is not measured.",
             "",
-            "| claim | env | measure | A | B | A (seeds) | B (seeds) | d ± s.e. | verdict |",
-            "|---|---|---|---|---|---|---|---|---|",
-        ]
-        for v in s["verdicts"]:
-            seeds = lambda m, k: f"{fmt(m)} ({','.join(str(x) for x in v[k])})" if m else "-"  # noqa: E731
-            d = "-" if v["verdict"] == verdict.NOT_MEASURED else verdict.fmt(v, 3 if abs(v["d"]) < 10 else 1)
-            lines.append(
-                f"| {v['claim']} | {v['env']} | {measure_name(v['measure'])} | {v['a']} | {v['b']} | "
-                f"{seeds(v['mean_a'], 'seeds_a')} | {seeds(v['mean_b'], 'seeds_b')} | {d} | **{v['verdict']}** |"
-            )
+        ] + verdict_table(s["verdicts"], measure_name)
     return "\n".join(lines + [""] + provenance(command, THREADS))
 
 
@@ -1292,16 +1297,7 @@ def latent(campaign, out, command, report_only, written, notes):
         "REPRODUCTION.md's rule (bench/verdict.py) over seeds, one value per seed and model; an arm with fewer than 2 "
         "seeds is not measured.",
         "",
-        "| claim | measure | A | B | A (seeds) | B (seeds) | d ± s.e. | verdict |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for v in summary["verdicts"]:
-        seeds = lambda m, k: f"{fmt(m, 3)} ({','.join(str(x) for x in v[k])})" if m else "-"  # noqa: E731
-        d = "-" if v["verdict"] == verdict.NOT_MEASURED else verdict.fmt(v, 3)
-        lines.append(
-            f"| {v['claim']} | {LATENT_MEASURES[v['measure']]} | {v['a']} | {v['b']} | {seeds(v['mean_a'], 'seeds_a')} | "
-            f"{seeds(v['mean_b'], 'seeds_b')} | {d} | **{v['verdict']}** |"
-        )
+    ] + verdict_table(summary["verdicts"], LATENT_MEASURES.get, digits=3, env=False)
     write_text(os.path.join(folder, "summary.md"), "\n".join(lines + [""] + provenance(command, THREADS)), written)
     return ok
 
