@@ -1002,9 +1002,13 @@ def restore(campaign, out, python, notes):
     Each restored record has exit_code 0 (benchmark.sh skips it) and its run's event files in <campaign>/runs/, so that
     collect finds it as before. Its command is the copied one with the campaign's python as its first word (what
     campaign.sh runs), and its record folder is named by that command's hash, as benchmark.sh names the record it plans.
-    Returns the records restored."""
+    The latent study's copies are not restored: they are reruns of study runs, made in a worktree of their own for
+    their final models, under the sweep and record names of the runs they rerun, so that restoring them would put a
+    rerun in place of the study's own run. Returns the records restored."""
     restored, seen = [], set()
     for path in sorted(glob.glob(os.path.join(out, "runs", "*", "*", "record.json"))):
+        if os.path.basename(os.path.dirname(os.path.dirname(path))) == "latent":
+            continue
         r = json.loads(read(path))
         if r.get("exit_code") != "0":
             continue

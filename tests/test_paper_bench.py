@@ -12,6 +12,7 @@ import glob
 import json
 import math
 import os
+import pathlib
 import shutil
 import statistics
 import subprocess
@@ -595,3 +596,29 @@ def test_latent_contrast_from_a_campaigns_models(tmp_path):
     assert not glob.glob(os.path.join(out, "runs", "latent", "*", "*.cleanrl_model"))
     v = [v for v in s["verdicts"] if v["measure"] == "knn_agreement" and v["b"] == "untrained"]
     assert v[0]["values_a"] == [rows[0]["knn_agreement"]] and v[0]["verdict"] == "not measured"  # one seed
+
+
+def test_restore_gives_a_study_its_own_run_not_the_latent_studys_rerun(tmp_path):
+    """Study 5's contrast reruns a study run under its sweep and record name (bench/paper.py latent): --restore
+    rebuilds the record from the study's own copy, never from the rerun's, whichever sorts first."""
+    out, new, python = tmp_path / "out", tmp_path / "campaign", "/nowhere/bin/python"
+    cmd = "/old/python td3_gpt.py --total-timesteps 100000 --env-id HalfCheetah-v4 --seed 1"
+    for study, folder, log in (
+        ("mujoco", "HalfCheetah-v4__td3_gpt__1__100", b"own"),
+        ("latent", "HalfCheetah-v4__td3_gpt__1__200", b"rerun"),
+    ):
+        copy = out / "runs" / study / folder
+        copy.mkdir(parents=True)
+        (copy / "events.out.tfevents.1.vm.1.0").write_bytes(log)
+        record = dict(sweep="cpu_compare_mujoco", record="HalfCheetah-v4__td3_gpt__1__abcd1234", cmd=cmd, seconds=10,
+                      exit_code="0", host="vm", run_dir=f"/old/runs/{folder}", commit="0" * 40)  # fmt: skip
+        (copy / "record.json").write_text(json.dumps(record))
+    new.mkdir()
+    assert "restored 1 finished runs' records" in paper(
+        "--restore", "--campaign", str(new), "--out", str(out), "--python", python
+    )
+    (rec,) = glob.glob(str(new / "runs" / "sweeps" / "cpu_compare_mujoco" / "*"))
+    run_dir = (pathlib.Path(rec) / "run_dir").read_text().strip()
+    assert run_dir == str(new / "runs" / "HalfCheetah-v4__td3_gpt__1__100")
+    assert (pathlib.Path(run_dir) / "events.out.tfevents.1.vm.1.0").read_bytes() == b"own"
+    assert not (new / "runs" / "HalfCheetah-v4__td3_gpt__1__200").exists()
