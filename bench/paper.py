@@ -4,10 +4,12 @@ The campaign (bench/campaign.sh) runs the sweeps/cpu_*.sh sweeps through benchma
 at a fixed commit (--campaign). For each study this script
 
 1. collects the finished runs (records whose exit_code is 0) of the study's sweep folder(s): each run's tensorboard
-   event files (never checkpoint.pt or *.cleanrl_model) go to <out>/runs/<study>/<run folder>/, with the record's
-   cmd, seconds, host and code commit in record.json beside them, and the sweep's counts in <out>/runs/<study>/records.json
-   (small files, committed: the reports can then be rebuilt from the repository on another machine; .gitignore
-   re-includes bench/results/paper/runs/);
+   event files (never checkpoint.pt or *.cleanrl_model), thinned to the tags the reports read (KEPT_PREFIXES,
+   KEPT_TAGS: the eval tags, episodic returns, grad norms, Q values, update time; a run's other per-update
+   diagnostics, its losses and SPS, stay in the campaign's run folder), go to <out>/runs/<study>/<run folder>/,
+   with the record's cmd, seconds, host and code commit in record.json beside them, and the sweep's counts in
+   <out>/runs/<study>/records.json (small files, committed: the reports can then be rebuilt from the repository on
+   another machine; .gitignore re-includes bench/results/paper/runs/);
 2. runs the results report (python -m results report, --group-by auto) on <out>/runs/<study> into <out>/<study>/;
 3. writes <out>/<study>/summary.json and summary.md: per group the final and best eval return (mean +- s.e. over
    seeds), the seeds and the steps reached, the study's wall time (sum of the runs' seconds, the longest run), and
@@ -55,6 +57,7 @@ import io
 import json
 import math
 import os
+import pathlib
 import re
 import shlex
 import shutil
@@ -65,6 +68,9 @@ import time
 import numpy as np
 import verdict
 from benchlib import BENCH, REPO, mean_se, provenance
+from tensorboard.backend.event_processing.event_file_loader import RawEventFileLoader
+from tensorboard.compat.proto import event_pb2
+from tensorboard.summary.writer.record_writer import RecordWriter
 
 sys.path.insert(0, REPO)
 from results import figures, logs, table  # noqa: E402
@@ -73,6 +79,10 @@ from results.__main__ import main as results_main  # noqa: E402
 RETURN_TAG = "eval/episodic_return"
 GRAD_TAGS = ("grad_norm/critic_backbone", "grad_norm/actor_backbone")
 UPDATE_TAG = "charts/update_time"
+Q_TAG = "losses/qf1_values"
+# what a study's copy of a run keeps (see thinned): every tag a report or a verdict reads, about half of a TD3 run's log
+KEPT_PREFIXES = ("eval/", "grad_norm/", "hyperparameters/")
+KEPT_TAGS = ("charts/episodic_return", "charts/episodic_length", UPDATE_TAG, Q_TAG)
 SEPARATE = ("HalfCheetah-v4", "td3_gpt")  # study mujoco's runs that are study rq2's `separate` and latent's input
 MODEL = "td3_gpt.cleanrl_model"
 THREADS = 1  # every campaign run's OMP_NUM_THREADS (bench/campaign.sh)
@@ -519,6 +529,26 @@ def event_files(run_dir):
     return found
 
 
+def thinned(path):
+    """The event file's bytes with its summaries cut to the kept tags (KEPT_PREFIXES, KEPT_TAGS), so that the copies
+    committed for a study stay small; every other record as it is, and an event whose values all go goes. Thinning a
+    thinned file gives the same bytes."""
+    out = io.BytesIO()
+    writer = RecordWriter(out)
+    for raw in RawEventFileLoader(path).Load():
+        event = event_pb2.Event.FromString(raw)
+        if event.HasField("summary"):
+            kept = [v for v in event.summary.value if v.tag.startswith(KEPT_PREFIXES) or v.tag in KEPT_TAGS]
+            if not kept:
+                continue
+            if len(kept) < len(event.summary.value):
+                del event.summary.value[:]
+                event.summary.value.extend(kept)
+                raw = event.SerializeToString()
+        writer.write(raw)
+    return out.getvalue()
+
+
 def collect(study, campaign, out, written, notes):
     """Copy the study's finished runs' event files and records into <out>/runs/<study>/; returns the records."""
     spec = STUDIES[study]
@@ -534,11 +564,11 @@ def collect(study, campaign, out, written, notes):
         folder = os.path.basename(os.path.normpath(r["run_dir"]))
         dest = os.path.join(dest_root, folder)
         for f in files:
-            src, dst = os.path.join(r["run_dir"], f), os.path.join(dest, f)
-            if os.path.isfile(dst) and os.path.getsize(dst) == os.path.getsize(src):
+            dst, data = os.path.join(dest, f), thinned(os.path.join(r["run_dir"], f))
+            if os.path.isfile(dst) and pathlib.Path(dst).read_bytes() == data:
                 continue
             os.makedirs(os.path.dirname(dst), exist_ok=True)
-            shutil.copy2(src, dst)
+            pathlib.Path(dst).write_bytes(data)
             written.append(dst)
         for f in event_files(dest):  # mirror the run: an event file the run no longer has goes
             if f not in files:
@@ -675,7 +705,6 @@ def rq2_grad_norms(study, groups):
     return entries, ratios
 
 
-Q_TAG = "losses/qf1_values"
 WINDOW = 10000  # env steps per row of rq2's windowed table
 
 

@@ -2,7 +2,8 @@
 
 A campaign folder in tmp_path: benchmark.sh records (cmd, cwd, name, exit_code, seconds, run_dir) of three sweeps,
 pointing at run folders whose tensorboard logs are written here with torch's SummaryWriter (a hyperparameters text
-as the agents write it, eval returns, backbone grad norms, early rewards, update times), so every number of the
+as the agents write it, eval returns, backbone grad norms, early rewards, update times, and per-update losses and SPS
+that no report reads, which the copies drop), so every number of the
 summaries is known in advance. Among them: an unfinished run, a failed run, runs of study mujoco that are not
 rq2's `separate` runs, and checkpoints (checkpoint.pt, the final model) beside the event files. Offline; everything
 is written under tmp_path.
@@ -24,9 +25,13 @@ import pytest
 from torch.utils.tensorboard import SummaryWriter
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+from results import logs  # noqa: E402
+
 PAPER = os.path.join(REPO, "bench", "paper.py")
 ENV = dict(os.environ, PYTHONDONTWRITEBYTECODE="1", OMP_NUM_THREADS="1")
 EVAL_STEPS = (5000, 10000)
+DROPPED = ("losses/actor_loss", "charts/SPS")  # per-update tags that no report reads: a study's copy leaves them out
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
@@ -48,6 +53,8 @@ def write_run(campaign, env, exp, seed, args, returns, grad=None, early=None, up
     for tag, series in (grad or {}).items():
         for i, value in enumerate(series):
             writer.add_scalar(tag, value, 1000 + 100 * i)
+            for dropped in DROPPED:  # logged beside the grad norms, as the agents do
+                writer.add_scalar(dropped, -value, 1000 + 100 * i)
     if early is not None:  # the last evaluation's values count; the one before differs
         for k, value in enumerate(early):
             writer.add_scalar(f"eval/early_reward_{k:02d}", -100.0, EVAL_STEPS[0])
@@ -207,8 +214,13 @@ def test_copies_finished_runs_only_and_no_checkpoints(campaign, made):
     assert kept == {"record.json", "records.json"}  # no checkpoint.pt, no *.cleanrl_model
     copy = os.path.join(out, "runs", "rq2_sharing", os.path.basename(ckpt_run))
     assert len(glob.glob(os.path.join(copy, "pretrain", "events.out.tfevents.*"))) == 1  # a subfolder's log
+    original, copied = logs.load_run(ckpt_run), logs.load_run(copy)
+    assert set(DROPPED) <= set(original.scalars) and copied.args == original.args  # the hyperparameters text stays
+    assert set(copied.scalars) == set(original.scalars) - set(DROPPED)  # the tags the reports read, and no other
+    for tag, (steps, values) in copied.scalars.items():
+        assert steps.tolist() == original.scalars[tag][0].tolist() and values.tolist() == original.scalars[tag][1].tolist()
     for f in glob.glob(os.path.join(ckpt_run, "**", "events.out.tfevents.*"), recursive=True):
-        assert os.path.getsize(f) == os.path.getsize(os.path.join(copy, os.path.relpath(f, ckpt_run)))
+        assert os.path.getsize(os.path.join(copy, os.path.relpath(f, ckpt_run))) < os.path.getsize(f)
     with open(os.path.join(copy, "record.json")) as f:
         record = json.load(f)
     assert record["seconds"] == 1002 and record["cmd"].startswith("python x.py --exp-name td3_gpt ")
@@ -437,9 +449,9 @@ def test_restore_on_a_new_machine_skips_the_finished_runs(campaign, made, tmp_pa
         with open(os.path.join(rec, "run_dir")) as f:
             run_dir = f.read().strip()
         assert run_dir == os.path.join(new, "runs", os.path.basename(os.path.dirname(copy)))
-        logs = glob.glob(os.path.join(os.path.dirname(copy), "**", "events.out.tfevents.*"), recursive=True)
-        assert logs
-        for log in logs:
+        event_files = glob.glob(os.path.join(os.path.dirname(copy), "**", "events.out.tfevents.*"), recursive=True)
+        assert event_files
+        for log in event_files:
             assert os.path.getsize(log) == os.path.getsize(os.path.join(run_dir, os.path.relpath(log, os.path.dirname(copy))))
     # the sweep that planned two of them, as the new machine's campaign runs it: both skipped, nothing run
     sweep = os.path.join(new, "runs", "sweeps", "cpu_compare_mujoco")
@@ -448,8 +460,10 @@ def test_restore_on_a_new_machine_skips_the_finished_runs(campaign, made, tmp_pa
     proc = subprocess.run(argv, cwd=new, env=ENV, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "2 of 2 runs finished earlier: skipped" in proc.stderr
-    # the campaign's reports: the same numbers as the original campaign's
-    paper("--campaign", new, "--out", elsewhere, "--study", *studies)
+    # the campaign's reports: the same numbers as the original campaign's, from copies that collecting leaves as they
+    # are (the restored event files are thinned copies already: thinning them again changes no byte)
+    stdout = paper("--campaign", new, "--out", elsewhere, "--study", *studies)
+    assert "events.out.tfevents." not in stdout.split("\nwrote ")[-1]
     for study in studies:
         after = summary(elsewhere, study)
         assert after["records"]["finished"] == before[study]["records"]["finished"], study  # unfinished ones stayed
