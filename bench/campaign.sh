@@ -42,16 +42,18 @@ lane() {  # lane NAME STUDY[:SEED,SEED...]...: the studies' sweeps (or those see
 # ablation) in lane 1; study 1's 6 td3_gpt runs (about 1.3 h each) and 6 td3_mlp runs (about 15 min) in lane 2. Study
 # 1's 3 td3_lstm runs (128 wide: about 1.3 h each), study 2's ablation, study 4b's 6 runs of 50k and study 10's 3 runs of
 # 50k (about 40 min each) are split between the lanes by seed, so that the lanes hold about equal work and never share a
-# run. Study 6 (5 agents, 75k steps: about 5 h a seed, td3_gtrxl's 2.1 h the longest) gives lane 2 two of its seeds;
-# study 9 (4 conditionings at 60k: about 4.6 h a seed, CrossAttn's 2.1 h the longest) gives lane 1 two, and study 7
-# (3 conditionings at 50k: about 4.3 h a seed) lane 2 two; study 8 (4 agents on 2 envs at 75k, td3_gtrxl's 2.1 h
-# runs the longest) gives lane 1 two seeds, since lane 2 holds two of study 6's; study 11a (8 runs of 100k a seed, the 1m MLP's
-# the longest) lane 1 two seeds, study 11b (11 short runs a seed) lane 2 two.
+# run. Study 6 (4 agents, 75k steps: about 3 h a seed, td3_gpt_pomdp's 1.7 h the longest) gives lane 2 two of its
+# seeds; study 9 (4 conditionings at 60k: about 4.6 h a seed, CrossAttn's 2.1 h the longest) gives lane 1 two, and
+# study 7 (3 conditionings at 50k: about 4.3 h a seed) lane 2 two; study 8's PPO rows (2 agents on 2 envs at 75k,
+# about 40 min a seed) give lane 1 two seeds, since lane 2 holds two of study 6's; the GTrXL rows of studies 6 and 8
+# (cpu_compare_gtrxl at 50k: about 6.6 h a seed, td3_gtrxl's 2.1 h runs the longest) lane 1 seed 1 and lane 2 seeds
+# 2 and 3; study 11a (8 runs of 100k a seed, the 1m MLP's the longest) lane 1 two seeds, study 11b (11 short runs a
+# seed) lane 2 two.
 lane 1 cpu_rq1_pendulum_p cpu_rq3_slicing cpu_rq3_masking:1 cpu_rq2_sharing:1,2 cpu_rq1_hopper_p:3 cpu_compare_mujoco:3 \
-    cpu_compare_pomdp:3 cpu_rq1_mdp:1,2 cpu_rq1_hopper_p_all:3 cpu_compare_mujoco_rest:1,2 \
+    cpu_compare_pomdp:3 cpu_rq1_mdp:1,2 cpu_rq1_hopper_p_all:3 cpu_compare_mujoco_rest:1,2 cpu_compare_gtrxl:1 \
     cpu_appb_scaling:1,2 cpu_appb_mlp_sharing:3 &
 lane 2 cpu_rq3_masking:2,3 cpu_rq1_hopper_p:1,2 cpu_compare_mujoco:1,2 cpu_rq2_sharing:3 cpu_compare_pomdp:1,2 \
-    cpu_rq1_mdp:3 cpu_rq1_hopper_p_all:1,2 cpu_compare_mujoco_rest:3 \
+    cpu_rq1_mdp:3 cpu_rq1_hopper_p_all:1,2 cpu_compare_mujoco_rest:3 cpu_compare_gtrxl:2,3 \
     cpu_appb_scaling:3 cpu_appb_mlp_sharing:1,2 &
 wait
 echo "=== campaign done $(date -Is)"

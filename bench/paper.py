@@ -24,8 +24,8 @@ at a fixed commit (--campaign). For each study this script
 
 Studies (sweep folders under <campaign>/runs/sweeps/):
   mujoco          cpu_compare_mujoco: td3_gpt, td3_mlp, td3_lstm on HalfCheetah-v4; td3_gpt, td3_mlp on Hopper-v4
-  mujoco_rest     cpu_compare_mujoco_rest: ppo_gpt, ppo_mlp, td3_gtrxl, ppo_gtrxl on HalfCheetah-v4 and Hopper-v4 at 75k,
-                  + cpu_compare_mujoco's td3_gpt and td3_mlp runs read up to 75k (study 8)
+  mujoco_rest     cpu_compare_mujoco_rest: ppo_gpt, ppo_mlp on HalfCheetah-v4 and Hopper-v4 at 75k, + cpu_compare_mujoco's
+                  td3_gpt and td3_mlp runs read up to 75k (study 8)
   rq2_sharing     cpu_rq2_sharing (shared, frozen, the ablation shared_detach_q) + cpu_compare_mujoco's td3_gpt
                   HalfCheetah-v4 runs (separate)
   rq3_slicing     cpu_rq3_slicing: td3_gpt on Hopper-v4, within_episode / cross_episode x first_obs, zeros / every_token
@@ -37,8 +37,11 @@ Studies (sweep folders under <campaign>/runs/sweeps/):
   appb_scaling    cpu_appb_scaling: td3_mlp at 51k, 320k, 1m and td3_gpt at 51k, HalfCheetah-v4 and Hopper-v4, +
                   cpu_compare_mujoco's td3_gpt and td3_mlp runs (study 11a)
   appb_mlp_sharing cpu_appb_mlp_sharing: td3_mlp --encoder on HalfCheetah-v4, Pusher-v5, Reacher-v5 (study 11b)
-  pomdp           cpu_compare_pomdp: td3_gpt_pomdp against td3_mlp, td3_lstm, td3_gtrxl, ppo_gru on HalfCheetah-P-v4
-                  (study 6; its runs may sit in another worktree: --campaign)
+  pomdp           cpu_compare_pomdp: td3_gpt_pomdp against td3_mlp, td3_lstm, ppo_gru on HalfCheetah-P-v4 at 75k (study 6;
+                  its runs may sit in another worktree: --campaign)
+  gtrxl           cpu_compare_gtrxl: td3_gtrxl and ppo_gru on HalfCheetah-P-v4, td3_gtrxl and ppo_gtrxl on HalfCheetah-v4
+                  and Hopper-v4 at 50k, + cpu_compare_pomdp's TD3 runs and cpu_compare_mujoco's td3_gpt runs read up to
+                  50k (studies 6 and 8's GTrXL rows)
   latent          t-SNE of h_t from cpu_compare_mujoco's td3_gpt HalfCheetah-v4 final model
 
     python bench/paper.py                              # collect, report and summarize every study
@@ -95,7 +98,7 @@ def claim(text, env, a, b, kind, *measures):
 
 
 HC, HOP, HOP_P, PEN_P, HC_P = "HalfCheetah-v4", "Hopper-v4", "Hopper-P-v4", "Pendulum-P-v1", "HalfCheetah-P-v4"
-POMDP_BASELINES = ("td3_mlp", "td3_lstm", "td3_gtrxl", "ppo_gru")  # study 6's arms beside td3_gpt_pomdp
+POMDP_BASELINES = ("td3_mlp", "td3_lstm", "ppo_gru")  # study 6's arms beside td3_gpt_pomdp (and td3_gtrxl)
 EMBED, OBS = "conditioning=embed_concat", "conditioning=obs_only"
 MLP_51K, MLP_320K, MLP_1M = (f"model_size={m}" for m in ("51k", "320k", "1m"))  # study 11a's presets
 HOP_P_OTHERS = tuple(  # study 7's conditionings beside study 4b's two
@@ -117,20 +120,18 @@ STUDIES = {
     "mujoco_rest": dict(
         sweeps=[("cpu_compare_mujoco_rest", None)]
         + [("cpu_compare_mujoco", (env, agent)) for env in (HC, HOP) for agent in ("td3_gpt", "td3_mlp")],
-        planned=36,
+        planned=24,
         max_step=75000,
-        what="Study 8, the MuJoCo comparison's other rows (the paper's TD3 MuJoCo figure: PPO with GPT and MLP, GTrXL "
-        "with TD3 and PPO): ppo_gpt, ppo_mlp, td3_gtrxl and ppo_gtrxl on HalfCheetah-v4 and Hopper-v4, seeds 1 2 3, "
-        "75k steps (PPO: 36 rollouts of 2048, 73728) (sweeps/cpu_compare_mujoco_rest.sh), against study mujoco's "
-        "td3_gpt and td3_mlp runs read up to 75k",
+        what="Study 8, the MuJoCo comparison's PPO rows (the paper's TD3 MuJoCo figure: PPO with GPT and MLP): ppo_gpt "
+        "and ppo_mlp on HalfCheetah-v4 and Hopper-v4, seeds 1 2 3, 75k steps (PPO: 36 rollouts of 2048, 73728) "
+        "(sweeps/cpu_compare_mujoco_rest.sh), against study mujoco's td3_gpt and td3_mlp runs read up to 75k; its "
+        "GTrXL rows are study gtrxl's",
         claims=[
             c
             for env in (HC, HOP)
             for a, b, text in (
                 ("td3_gpt", "ppo_gpt", "PPO fails to train GPT: td3_gpt above ppo_gpt"),
                 ("td3_mlp", "ppo_mlp", "PPO fails to train an MLP: td3_mlp above ppo_mlp"),
-                ("td3_gpt", "td3_gtrxl", "GTrXL performs poorly with TD3: td3_gpt above td3_gtrxl"),
-                ("td3_gpt", "ppo_gtrxl", "GTrXL performs poorly with PPO: td3_gpt above ppo_gtrxl"),
             )
             for c in claim(text, env, a, b, "greater", "final", "best")
         ],
@@ -344,22 +345,42 @@ STUDIES = {
     ),
     "pomdp": dict(
         sweeps=[("cpu_compare_pomdp", None)],
-        planned=15,
+        planned=12,
         what="Study 6, the POMDP comparison (the paper's fig:pomdp_bars on one env): td3_gpt_pomdp (EmbedConcat, separate "
-        "backbones) against td3_mlp, td3_lstm and td3_gtrxl (both with the (o, a, r) inputs) and ppo_gru on "
-        "HalfCheetah-P-v4, seeds 1 2 3, 75k steps (ppo_gru: 36 rollouts of 2048, 73728) (sweeps/cpu_compare_pomdp.sh)",
+        "backbones) against td3_mlp, td3_lstm (with the (o, a, r) inputs) and ppo_gru on HalfCheetah-P-v4, seeds 1 2 3, "
+        "75k steps (ppo_gru: 36 rollouts of 2048, 73728) (sweeps/cpu_compare_pomdp.sh); its GTrXL rows are study gtrxl's",
         claims=[
             c
             for b in POMDP_BASELINES
             for c in claim(f"TD3-GPT above {b}", HC_P, "td3_gpt_pomdp", b, "greater", "final", "best")
-        ]
+        ],
+    ),
+    "gtrxl": dict(
+        sweeps=[("cpu_compare_gtrxl", None)]
+        + [("cpu_compare_pomdp", (HC_P, agent)) for agent in ("td3_gpt_pomdp", "td3_mlp", "td3_lstm")]
+        + [("cpu_compare_mujoco", (env, "td3_gpt")) for env in (HC, HOP)],
+        planned=33,
+        max_step=50000,
+        what="Studies 6 and 8, their GTrXL rows (the paper's fig:pomdp_bars and TD3 MuJoCo figure): td3_gtrxl (with the "
+        "(o, a, r) inputs) and ppo_gru on HalfCheetah-P-v4, td3_gtrxl and ppo_gtrxl on HalfCheetah-v4 and Hopper-v4, "
+        "seeds 1 2 3, 50k steps (PPO: 24 rollouts of 2048, 49152) (sweeps/cpu_compare_gtrxl.sh), against study pomdp's "
+        "TD3 runs and study mujoco's td3_gpt runs read up to 50k",
+        claims=claim("TD3-GPT above td3_gtrxl", HC_P, "td3_gpt_pomdp", "td3_gtrxl", "greater", "final", "best")
         + [
             c
             for b in POMDP_BASELINES
-            if b != "td3_gtrxl"
             for c in claim(
                 f"GTrXL the strongest baseline: td3_gtrxl above {b}", HC_P, "td3_gtrxl", b, "greater", "final", "best"
             )
+        ]
+        + [
+            c
+            for env in (HC, HOP)
+            for a, b, text in (
+                ("td3_gpt", "td3_gtrxl", "GTrXL performs poorly with TD3: td3_gpt above td3_gtrxl"),
+                ("td3_gpt", "ppo_gtrxl", "GTrXL performs poorly with PPO: td3_gpt above ppo_gtrxl"),
+            )
+            for c in claim(text, env, a, b, "greater", "final", "best")
         ],
     ),
     "latent": dict(

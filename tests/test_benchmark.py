@@ -433,6 +433,7 @@ def test_there_is_a_sweep_file_for_each_study():
         "cpu_rq1_hopper_p_all",
         "cpu_rq1_mdp",
         "cpu_compare_mujoco_rest",
+        "cpu_compare_gtrxl",
         "cpu_appb_scaling",
         "cpu_appb_mlp_sharing",
     ):

@@ -570,6 +570,42 @@ def test_a_study_reads_another_studys_longer_runs_up_to_its_budget(tmp_path):
     assert v["values_a"] == [41.0, 42.0] and v["values_b"] == [31.0, 32.0] and v["verdict"] == "holds"
 
 
+def test_the_gtrxl_rows_read_study_6s_td3_runs_at_50k_and_never_its_75k_ppo_runs(tmp_path):
+    """Study gtrxl (50k) takes study 6's td3_gpt_pomdp runs up to 50k, and its own ppo_gru runs at 50k: study 6's
+    75k ppo_gru runs (their learning rate annealed over 75k) are never one of its groups."""
+    root = str(tmp_path / "campaign")
+    hc_p = "HalfCheetah-P-v4"
+    evals = {("td3_gpt_pomdp", 50000): 60.0, ("td3_gpt_pomdp", 75000): 7000.0, ("td3_gtrxl", 50000): 20.0}
+    evals.update({("ppo_gru", 49152): 10.0, ("ppo_gru", 73728): 5000.0})
+    for seed in (1, 2):
+        for exp, sweep, steps in (
+            ("td3_gpt_pomdp", "cpu_compare_pomdp", (50000, 75000)),
+            ("ppo_gru", "cpu_compare_pomdp", (73728,)),
+            ("td3_gtrxl", "cpu_compare_gtrxl", (50000,)),
+            ("ppo_gru", "cpu_compare_gtrxl", (49152,)),
+        ):
+            run = os.path.join(root, "runs", f"{hc_p}__{exp}__{seed}__{sum(steps) + seed}")
+            writer = SummaryWriter(run)
+            args = dict(exp_name=exp, seed=seed, env_id=hc_p, total_timesteps=max(steps))
+            writer.add_text("hyperparameters", "|param|value|\n|-|-|\n%s" % "\n".join(f"|{k}|{v}|" for k, v in args.items()))
+            for step in steps:
+                writer.add_scalar("eval/episodic_return", evals[(exp, step)] + seed, step)
+            writer.close()
+            write_record(root, sweep, hc_p, exp, seed, run, 0, 100)
+    out = str(tmp_path / "out")
+    paper("--campaign", root, "--out", out, "--study", "gtrxl")
+    s = summary(out, "gtrxl")
+    groups = {g["name"]: g for g in s["groups"]}
+    assert set(groups) == {"td3_gpt_pomdp", "td3_gtrxl", "ppo_gru"}
+    assert groups["td3_gpt_pomdp"]["steps"] == 50000 and groups["td3_gpt_pomdp"]["best"]["mean"] == pytest.approx(61.5)
+    assert groups["ppo_gru"]["n"] == 2 and groups["ppo_gru"]["final"]["mean"] == pytest.approx(11.5)  # the 50k runs
+    assert s["records"]["finished"] == 6  # study 6's ppo_gru runs are not among its records
+    (v,) = [v for v in s["verdicts"] if v["env"] == hc_p and v["b"] == "td3_gtrxl" and v["measure"] == "final"]
+    assert v["a"] == "td3_gpt_pomdp" and v["values_a"] == [61.0, 62.0] and v["values_b"] == [21.0, 22.0]
+    (v,) = [v for v in s["verdicts"] if v["a"] == "td3_gtrxl" and v["b"] == "ppo_gru" and v["measure"] == "final"]
+    assert v["values_b"] == [11.0, 12.0] and v["verdict"] == "holds"
+
+
 TINY_TD3_GPT = ["--total-timesteps", "300", "--learning-starts", "100", "--batch-size", "16", "--buffer-size", "1000"]
 TINY_TD3_GPT += ["--eval-freq", "0", "--eval-episodes", "1", "--d-model", "16", "--n-head", "2", "--d-ff", "32"]
 TINY_TD3_GPT += ["--head-hidden", "32", "--context-len", "4", "--no-cuda", "--save-model", "--env-id", HC, "--seed", "1"]
