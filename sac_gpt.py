@@ -452,14 +452,16 @@ class Block(nn.Module):
 
     def forward(self, x, context=None, read_token=None):
         """read_token (B,): compute only that token of each row (its query and feed-forward), attending to tokens <= it;
-        the output is then (B, 1, d) instead of (B, T, d)."""
+        the output is then (B, 1, d) instead of (B, T, d). A cross block may get the query stream's read token alone
+        as x (B, 1, d), its keys and values being the whole other stream."""
         q = self.ln_1(x)
         kv = q if context is None else self.ln_context(context)
         mask = None
         if read_token is not None:
             mask = (torch.arange(kv.shape[1], device=x.device) <= read_token[:, None])[:, None, None, :]
-            rows = torch.arange(x.shape[0], device=x.device)
-            x, q = x[rows, read_token][:, None], q[rows, read_token][:, None]
+            if x.shape[1] == kv.shape[1]:  # the whole stream: keep its read token
+                rows = torch.arange(x.shape[0], device=x.device)
+                x, q = x[rows, read_token][:, None], q[rows, read_token][:, None]
         x = x + self.attn(q, kv, mask)
         return x + self.mlp(self.ln_2(x))
 
@@ -521,9 +523,10 @@ class GPT(nn.Module):
         x = self.drop(x)
         if context is not None:
             context = self.drop(context)
-            for block in self.blocks:
+            for block in self.blocks[:-1]:
                 x = block(x)
-            x = self.cross_block(x, context, read_token)
+            # the cross block queries with the read token alone, so the last self-attention block computes only it
+            x = self.cross_block(self.blocks[-1](x, read_token=read_token), context, read_token)
         else:
             for block in self.blocks[:-1]:
                 x = block(x)
