@@ -538,6 +538,18 @@ def test_latent_contrasts_get_the_rules_verdicts(tmp_path):
     assert md.count("**not measured**") == 2 and md.count("**holds**") == 3
 
 
+def write_eval_run(root, sweep, env, exp, seed, folder_time, args, evals):
+    """A finished run of the sweep with only a hyperparameters text and its eval returns ({step: value})."""
+    run = os.path.join(root, "runs", f"{env}__{exp}__{seed}__{folder_time}")
+    writer = SummaryWriter(run)
+    args = dict(exp_name=exp, seed=seed, env_id=env, **args)
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n%s" % "\n".join(f"|{k}|{v}|" for k, v in args.items()))
+    for step, value in evals.items():
+        writer.add_scalar("eval/episodic_return", value, step)
+    writer.close()
+    write_record(root, sweep, env, exp, seed, run, 0, 100)
+
+
 def test_a_study_reads_another_studys_longer_runs_up_to_its_budget(tmp_path):
     """Study mujoco_rest (75k) reads study mujoco's 100k td3_gpt runs up to 75k: their evaluations after 75k never
     count, in the report's table or in the verdicts."""
@@ -548,15 +560,8 @@ def test_a_study_reads_another_studys_longer_runs_up_to_its_budget(tmp_path):
             ("td3_gpt", "cpu_compare_mujoco", (75000, 100000)),
             ("ppo_gpt", "cpu_compare_mujoco_rest", (73728,)),
         ):
-            run = os.path.join(root, "runs", f"{HC}__{exp}__{seed}__{1700000000 + seed}")
-            writer = SummaryWriter(run)
-            args = dict(exp_name=exp, seed=seed, env_id=HC, learning_starts=10000)
-            writer.add_text("hyperparameters", "|param|value|\n|-|-|\n%s" % "\n".join(f"|{k}|{v}|" for k, v in args.items()))
-            writer.add_scalar("eval/episodic_return", 1.0, 5000)
-            for step in steps:
-                writer.add_scalar("eval/episodic_return", evals[(exp, step)] + seed, step)
-            writer.close()
-            write_record(root, sweep, HC, exp, seed, run, 0, 100)
+            returns = {5000: 1.0, **{step: evals[(exp, step)] + seed for step in steps}}
+            write_eval_run(root, sweep, HC, exp, seed, 1700000000 + seed, dict(learning_starts=10000), returns)
     out = str(tmp_path / "out")
     paper("--campaign", root, "--out", out, "--study", "mujoco_rest")
     s = summary(out, "mujoco_rest")
@@ -584,14 +589,8 @@ def test_the_gtrxl_rows_read_study_6s_td3_runs_at_50k_and_never_its_75k_ppo_runs
             ("td3_gtrxl", "cpu_compare_gtrxl", (50000,)),
             ("ppo_gru", "cpu_compare_gtrxl", (49152,)),
         ):
-            run = os.path.join(root, "runs", f"{hc_p}__{exp}__{seed}__{sum(steps) + seed}")
-            writer = SummaryWriter(run)
-            args = dict(exp_name=exp, seed=seed, env_id=hc_p, total_timesteps=max(steps))
-            writer.add_text("hyperparameters", "|param|value|\n|-|-|\n%s" % "\n".join(f"|{k}|{v}|" for k, v in args.items()))
-            for step in steps:
-                writer.add_scalar("eval/episodic_return", evals[(exp, step)] + seed, step)
-            writer.close()
-            write_record(root, sweep, hc_p, exp, seed, run, 0, 100)
+            returns = {step: evals[(exp, step)] + seed for step in steps}
+            write_eval_run(root, sweep, hc_p, exp, seed, sum(steps) + seed, dict(total_timesteps=max(steps)), returns)
     out = str(tmp_path / "out")
     paper("--campaign", root, "--out", out, "--study", "gtrxl")
     s = summary(out, "gtrxl")
