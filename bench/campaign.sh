@@ -47,7 +47,7 @@ lane() {  # lane NAME STUDY[:SEED,SEED...]...: the studies' sweeps (or those see
 # study 7 (3 conditionings at 50k: about 4.3 h a seed) lane 2 two; study 8's PPO rows (2 agents on 2 envs at 75k,
 # about 40 min a seed) give lane 1 two seeds, since lane 2 holds two of study 6's; the GTrXL rows of studies 6 and 8
 # (cpu_compare_gtrxl at 50k: about 6.6 h a seed, td3_gtrxl's 2.1 h runs the longest) lane 1 seed 1 and lane 2 seeds
-# 2 and 3; study 11a (8 runs of 100k a seed, the 1m MLP's the longest) lane 1 two seeds, study 11b (11 short runs a
+# 2 and 3; study 11a (8 runs of 50k a seed, the 1m MLP's the longest) lane 1 two seeds, study 11b (11 short runs a
 # seed) lane 2 two.
 lane 1 cpu_rq1_pendulum_p cpu_rq3_slicing cpu_rq3_masking:1 cpu_rq2_sharing:1,2 cpu_rq1_hopper_p:3 cpu_compare_mujoco:3 \
     cpu_compare_pomdp:3 cpu_rq1_mdp:1,2 cpu_rq1_hopper_p_all:3 cpu_compare_mujoco_rest:1,2 cpu_compare_gtrxl:1 \

@@ -34,8 +34,8 @@ Studies (sweep folders under <campaign>/runs/sweeps/):
   rq1_hopper_p    cpu_rq1_hopper_p: td3_gpt_pomdp on Hopper-P-v4, obs_only vs embed_concat
   rq1_hopper_p_all cpu_rq1_hopper_p_all + cpu_rq1_hopper_p: td3_gpt_pomdp on Hopper-P-v4, every conditioning (study 7)
   rq1_mdp         cpu_rq1_mdp: td3_gpt on HalfCheetah-v4, obs_only, embed_concat, interleaved, cross_attn (study 9)
-  appb_scaling    cpu_appb_scaling: td3_mlp at 51k, 320k, 1m and td3_gpt at 51k, HalfCheetah-v4 and Hopper-v4, +
-                  cpu_compare_mujoco's td3_gpt and td3_mlp runs (study 11a)
+  appb_scaling    cpu_appb_scaling: td3_mlp at 51k, 320k, 1m and td3_gpt at 51k, HalfCheetah-v4 and Hopper-v4 at 50k, +
+                  cpu_compare_mujoco's td3_gpt and td3_mlp runs read up to 50k (study 11a)
   appb_mlp_sharing cpu_appb_mlp_sharing: td3_mlp --encoder on HalfCheetah-v4, Pusher-v5, Reacher-v5 (study 11b)
   pomdp           cpu_compare_pomdp: td3_gpt_pomdp against td3_mlp, td3_lstm, ppo_gru on HalfCheetah-P-v4 at 75k (study 6;
                   its runs may sit in another worktree: --campaign)
@@ -306,9 +306,10 @@ STUDIES = {
         sweeps=[("cpu_appb_scaling", None)]
         + [("cpu_compare_mujoco", (env, agent)) for env in (HC, HOP) for agent in ("td3_gpt", "td3_mlp")],
         planned=36,
+        max_step=50000,
         what="Study 11a, App. B scaling (the paper's fig:exp_2): td3_mlp at the --model-size presets 51k, 320k and 1m and "
-        "td3_gpt at 51k on HalfCheetah-v4 and Hopper-v4, seeds 1 2 3, 100k steps (sweeps/cpu_appb_scaling.sh), with "
-        "study mujoco's td3_gpt (the 320k preset) and td3_mlp (2 x 256) runs",
+        "td3_gpt at 51k on HalfCheetah-v4 and Hopper-v4, seeds 1 2 3, 50k steps (sweeps/cpu_appb_scaling.sh), with "
+        "study mujoco's td3_gpt (the 320k preset) and td3_mlp (2 x 256) runs read up to 50k",
         claims=[
             c
             for env in (HC, HOP)

@@ -605,6 +605,28 @@ def test_the_gtrxl_rows_read_study_6s_td3_runs_at_50k_and_never_its_75k_ppo_runs
     assert v["values_b"] == [11.0, 12.0] and v["verdict"] == "holds"
 
 
+def test_app_b_scaling_reads_study_1s_runs_at_50k(tmp_path):
+    """Study appb_scaling (50k: the 1m MLP's 100k run does not fit in 2.5 h here) takes study 1's 100k td3_gpt runs
+    (the 320k preset) up to 50k, so the 1m MLP meets them at its own budget."""
+    root, mlp_1m = str(tmp_path / "campaign"), "td3_mlp+model_size=1m"
+    evals = {("td3_gpt", 50000): 300.0, ("td3_gpt", 100000): 9000.0, (mlp_1m, 50000): 100.0}
+    for seed in (1, 2):
+        for exp, sweep, steps in (
+            ("td3_gpt", "cpu_compare_mujoco", (50000, 100000)),
+            (mlp_1m, "cpu_appb_scaling", (50000,)),
+        ):
+            returns = {5000: 1.0, **{step: evals[(exp, step)] + seed for step in steps}}
+            write_eval_run(root, sweep, HC, exp, seed, sum(steps) + seed, dict(learning_starts=10000), returns)
+    out = str(tmp_path / "out")
+    paper("--campaign", root, "--out", out, "--study", "appb_scaling")
+    s = summary(out, "appb_scaling")
+    groups = {g["name"]: g for g in s["groups"]}
+    assert set(groups) == {"td3_gpt", mlp_1m}
+    assert groups["td3_gpt"]["steps"] == 50000 and groups["td3_gpt"]["best"]["mean"] == pytest.approx(301.5)
+    (v,) = [v for v in s["verdicts"] if (v["a"], v["b"], v["env"], v["measure"]) == ("td3_gpt", mlp_1m, HC, "final")]
+    assert v["values_a"] == [301.0, 302.0] and v["values_b"] == [101.0, 102.0]
+
+
 TINY_TD3_GPT = ["--total-timesteps", "300", "--learning-starts", "100", "--batch-size", "16", "--buffer-size", "1000"]
 TINY_TD3_GPT += ["--eval-freq", "0", "--eval-episodes", "1", "--d-model", "16", "--n-head", "2", "--d-ff", "32"]
 TINY_TD3_GPT += ["--head-hidden", "32", "--context-len", "4", "--no-cuda", "--save-model", "--env-id", HC, "--seed", "1"]
