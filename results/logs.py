@@ -171,7 +171,8 @@ def group_runs(runs, by="auto"):
         label = {}
         # a run named without grid labels beside runs of its agent that have them (study 2's separate runs, named td3_gpt
         # beside td3_gpt+sharing=shared) is labelled with its own values of them: td3_gpt+sharing=separate, so a legend
-        # says what it is (a run with labels of its own keeps them: within_episode has no masking to name)
+        # says what it is (a run with labels of its own keeps them: within_episode has no masking to name); a value of
+        # None (a flag left at no setting: study 1's td3_gpt beside td3_gpt+model_size=51k) names nothing, so it keeps its name
         grid = {}
         for r in runs:
             grid.setdefault((r.env, r.agent), set()).update(k for k, _ in grid_labels(r.exp_name))
@@ -180,7 +181,7 @@ def group_runs(runs, by="auto"):
             keys = differing(members)
             for r in members:
                 missing = [] if grid_labels(r.exp_name) else sorted(grid[(r.env, r.agent)])
-                named = r.exp_name + "".join(f"+{k}={r.args[k]}" for k in missing if k in r.args)
+                named = r.exp_name + "".join(f"+{k}={r.args[k]}" for k in missing if r.args.get(k) not in (None, "None"))
                 label[id(r)] = named + "".join(f",{k}={r.args.get(k, '-')}" for k in keys)
     elif by == "name":
         label = {id(r): r.exp_name for r in runs}

@@ -607,21 +607,24 @@ def test_the_gtrxl_rows_read_study_6s_td3_runs_at_50k_and_never_its_75k_ppo_runs
 
 def test_app_b_scaling_reads_study_1s_runs_at_50k(tmp_path):
     """Study appb_scaling (50k: the 1m MLP's 100k run does not fit in 2.5 h here) takes study 1's 100k td3_gpt runs
-    (the 320k preset) up to 50k, so the 1m MLP meets them at its own budget."""
-    root, mlp_1m = str(tmp_path / "campaign"), "td3_mlp+model_size=1m"
-    evals = {("td3_gpt", 50000): 300.0, ("td3_gpt", 100000): 9000.0, (mlp_1m, 50000): 100.0}
+    (the 320k preset, no --model-size) up to 50k, so the 1m MLP meets them at its own budget; beside td3_gpt at the 51k
+    preset they keep their name, td3_gpt, which the claims use."""
+    root, mlp_1m, gpt_51k = str(tmp_path / "campaign"), "td3_mlp+model_size=1m", "td3_gpt+model_size=51k"
+    evals = {("td3_gpt", 50000): 300.0, ("td3_gpt", 100000): 9000.0, (mlp_1m, 50000): 100.0, (gpt_51k, 50000): 200.0}
     for seed in (1, 2):
-        for exp, sweep, steps in (
-            ("td3_gpt", "cpu_compare_mujoco", (50000, 100000)),
-            (mlp_1m, "cpu_appb_scaling", (50000,)),
+        for exp, sweep, steps, size in (
+            ("td3_gpt", "cpu_compare_mujoco", (50000, 100000), None),
+            (mlp_1m, "cpu_appb_scaling", (50000,), "1m"),
+            (gpt_51k, "cpu_appb_scaling", (50000,), "51k"),
         ):
             returns = {5000: 1.0, **{step: evals[(exp, step)] + seed for step in steps}}
-            write_eval_run(root, sweep, HC, exp, seed, sum(steps) + seed, dict(learning_starts=10000), returns)
+            args = dict(learning_starts=10000, model_size=size)
+            write_eval_run(root, sweep, HC, exp, seed, sum(steps) + seed, args, returns)
     out = str(tmp_path / "out")
     paper("--campaign", root, "--out", out, "--study", "appb_scaling")
     s = summary(out, "appb_scaling")
     groups = {g["name"]: g for g in s["groups"]}
-    assert set(groups) == {"td3_gpt", mlp_1m}
+    assert set(groups) == {"td3_gpt", mlp_1m, gpt_51k}
     assert groups["td3_gpt"]["steps"] == 50000 and groups["td3_gpt"]["best"]["mean"] == pytest.approx(301.5)
     (v,) = [v for v in s["verdicts"] if (v["a"], v["b"], v["env"], v["measure"]) == ("td3_gpt", mlp_1m, HC, "final")]
     assert v["values_a"] == [301.0, 302.0] and v["values_b"] == [101.0, 102.0]

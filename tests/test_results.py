@@ -169,8 +169,13 @@ def test_a_run_named_without_grid_labels_is_labelled_by_its_own_values_of_them()
         logs.Run("c", "E-v1", "td3_mlp", 1, {}),
         logs.Run("d", "E-v1", "x+slicing=within_episode", 1, {"slicing": "within_episode", "masking": "zeros"}),
         logs.Run("e", "E-v1", "x+slicing=cross_episode+masking=zeros", 1, {"slicing": "cross_episode", "masking": "zeros"}),
+        # study 11a: td3_gpt with no --model-size (None in its hyperparameters text) beside td3_gpt+model_size=51k
+        logs.Run("f", "F-v1", "td3_gpt", 1, {"model_size": "None"}),
+        logs.Run("g", "F-v1", "td3_gpt+model_size=51k", 1, {"model_size": "51k"}),
     ]
     assert sorted(label for _, label in logs.group_runs(runs)) == [
+        "td3_gpt",
+        "td3_gpt+model_size=51k",
         "td3_gpt+sharing=separate",
         "td3_gpt+sharing=shared",
         "td3_mlp",
