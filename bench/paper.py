@@ -4,9 +4,10 @@ The campaign (bench/campaign.sh) runs the sweeps/cpu_*.sh sweeps through benchma
 at a fixed commit (--campaign). For each study this script
 
 1. collects the finished runs (records whose exit_code is 0) of the study's sweep folder(s): each run's tensorboard
-   event files (never checkpoint.pt or *.cleanrl_model), thinned to the tags the reports read (KEPT_PREFIXES,
-   KEPT_TAGS: the eval tags, episodic returns, grad norms, Q values, update time; a run's other per-update
-   diagnostics, its losses and SPS, stay in the campaign's run folder), go to <out>/runs/<study>/<run folder>/,
+   event files (never checkpoint.pt or *.cleanrl_model), thinned to the tags the study's reports read (KEPT: the eval
+   tags, the episodic returns, the hyperparameters; and the study's "keeps": grad norms, Q values, update time where
+   its report reads them; a run's other per-update diagnostics stay in the campaign's run folder; --report-only thins
+   the copies it finds the same way), go to <out>/runs/<study>/<run folder>/,
    with the record's cmd, seconds, host and code commit in record.json beside them, and the sweep's counts in
    <out>/runs/<study>/records.json (small files, committed: the reports can then be rebuilt from the repository on
    another machine; .gitignore re-includes bench/results/paper/runs/);
@@ -83,9 +84,9 @@ RETURN_TAG = "eval/episodic_return"
 GRAD_TAGS = ("grad_norm/critic_backbone", "grad_norm/actor_backbone")
 UPDATE_TAG = "charts/update_time"
 Q_TAG = "losses/qf1_values"
-# what a study's copy of a run keeps (see thinned): every tag a report or a verdict reads, about half of a TD3 run's log
-KEPT_PREFIXES = ("eval/", "grad_norm/", "hyperparameters/")
-KEPT_TAGS = ("charts/episodic_return", "charts/episodic_length", UPDATE_TAG, Q_TAG)
+# what every study's copy of a run keeps (see thinned): the tags every report reads (a name ending in / keeps the tags
+# it starts); a study's "keeps" adds the per-update tags its own report reads (grad norms, Q values, update time)
+KEPT = ("eval/", "hyperparameters/", "charts/episodic_return")
 SEPARATE = ("HalfCheetah-v4", "td3_gpt")  # study mujoco's runs that are study rq2's `separate` and latent's input
 MODEL = "td3_gpt.cleanrl_model"
 THREADS = 1  # every campaign run's OMP_NUM_THREADS (bench/campaign.sh)
@@ -106,11 +107,13 @@ HOP_P_OTHERS = tuple(  # study 7's conditionings beside study 4b's two
 )
 # name -> its sweep folders (each with the (env, exp_name) of the records it takes, None: all), the runs its sweep
 # file(s) plan (sweeps/cpu_*.sh), what it is, the claims its verdicts test and, where it reads another study's longer
-# runs, the env step up to which every run is read (max_step: its budget)
+# runs, the env step up to which every run is read (max_step: its budget), and the tags its copies keep beside KEPT
+# (keeps; a run two studies share is restored from the copy that keeps more: test_the_kept_tags_of_a_shared_run_nest)
 STUDIES = {
     "mujoco": dict(
         sweeps=[("cpu_compare_mujoco", None)],
         planned=15,
+        keeps=("grad_norm/",),  # the report's grad_norms.png (REPRODUCTION.md links it)
         what="Study 1, the MuJoCo comparison (the paper's TD3 MuJoCo figure on two envs): td3_gpt, td3_mlp and "
         "td3_lstm on HalfCheetah-v4, td3_gpt and td3_mlp on Hopper-v4, seeds 1 2 3, 100k steps (sweeps/cpu_compare_mujoco.sh)",
         claims=claim("TD3-GPT on par with TD3-MLP", HC, "td3_gpt", "td3_mlp", "parity", "final", "best")
@@ -139,6 +142,7 @@ STUDIES = {
     "rq2_sharing": dict(
         sweeps=[("cpu_rq2_sharing", None), ("cpu_compare_mujoco", SEPARATE)],
         planned=12,
+        keeps=("grad_norm/", Q_TAG),  # rq2_grad_norms, rq2_windows
         what="Study 2, RQ2 actor-critic sharing (the paper's fig:exp_3, fig:grad_norm on one env): td3_gpt on HalfCheetah-v4 "
         "with --sharing shared and frozen, and the ablation shared_detach_q (sweeps/cpu_rq2_sharing.sh); the separate "
         "runs are study mujoco's td3_gpt "
@@ -170,6 +174,7 @@ STUDIES = {
     "rq3_slicing": dict(
         sweeps=[("cpu_rq3_slicing", None)],
         planned=10,
+        keeps=("grad_norm/", UPDATE_TAG),  # the report's grad_norms.png (linked), rq3_slicing's update time
         what="Study 3, RQ3 slicing (the paper's fig:data_proc, fig:all3_horizontal on one env): td3_gpt on Hopper-v4 at "
         "context 10, within_episode, cross_episode with first_obs and zeros masking (seeds 1 2 3), every_token (seed 1), "
         "50k steps (sweeps/cpu_rq3_slicing.sh)",
@@ -201,6 +206,7 @@ STUDIES = {
         + [("cpu_rq3_slicing", (HOP, f"td3_gpt+slicing={arm}")) for arm in ("within_episode",)]
         + [("cpu_rq3_slicing", (HOP, f"td3_gpt+slicing=cross_episode+masking={m}")) for m in ("first_obs", "zeros")],
         planned=12,
+        keeps=(UPDATE_TAG,),  # rq3_slicing's update time
         what="Study 10, RQ3 masking (the paper's App. C, fig:2in1, on one env): td3_gpt on Hopper-v4 at study 3's setting, "
         "cross-episode slicing without masking (sweeps/cpu_rq3_masking.sh); within_episode and cross_episode with "
         "first_obs and zeros masking are study rq3_slicing's runs; seeds 1 2 3, 50k steps",
@@ -551,24 +557,40 @@ def event_files(run_dir):
     return found
 
 
-def thinned(path):
-    """The event file's bytes with its summaries cut to the kept tags (KEPT_PREFIXES, KEPT_TAGS), so that the copies
-    committed for a study stay small; every other record as it is, and an event whose values all go goes. Thinning a
-    thinned file gives the same bytes."""
+def kept(tag, keeps):
+    """Whether a study's copy keeps the tag: KEPT and the study's keeps (a name ending in / keeps the tags it starts)."""
+    return any(tag.startswith(k) if k.endswith("/") else tag == k for k in KEPT + tuple(keeps))
+
+
+def thinned(path, keeps=()):
+    """The event file's bytes with its summaries cut to the kept tags (KEPT and keeps), so that the copies committed
+    for a study stay small; every other record as it is, and an event whose values all go goes. Thinning a thinned
+    file with the same keeps, or fewer, gives the bytes that thinning the original with them gives."""
     out = io.BytesIO()
     writer = RecordWriter(out)
     for raw in RawEventFileLoader(path).Load():
         event = event_pb2.Event.FromString(raw)
         if event.HasField("summary"):
-            kept = [v for v in event.summary.value if v.tag.startswith(KEPT_PREFIXES) or v.tag in KEPT_TAGS]
-            if not kept:
+            values = [v for v in event.summary.value if kept(v.tag, keeps)]
+            if not values:
                 continue
-            if len(kept) < len(event.summary.value):
+            if len(values) < len(event.summary.value):
                 del event.summary.value[:]
-                event.summary.value.extend(kept)
+                event.summary.value.extend(values)
                 raw = event.SerializeToString()
         writer.write(raw)
     return out.getvalue()
+
+
+def thin_copies(study, out, written):
+    """--report-only: every event file under <out>/runs/<study>/ thinned in place to the study's kept tags (those that
+    collect would have copied: no number a report reads changes), written only where its bytes change."""
+    keeps = STUDIES[study].get("keeps", ())
+    for path in sorted(glob.glob(os.path.join(out, "runs", study, "*", "**", "events.out.tfevents.*"), recursive=True)):
+        data = thinned(path, keeps)
+        if pathlib.Path(path).read_bytes() != data:
+            pathlib.Path(path).write_bytes(data)
+            written.append(path)
 
 
 def collect(study, campaign, out, written, notes):
@@ -586,7 +608,7 @@ def collect(study, campaign, out, written, notes):
         folder = os.path.basename(os.path.normpath(r["run_dir"]))
         dest = os.path.join(dest_root, folder)
         for f in files:
-            dst, data = os.path.join(dest, f), thinned(os.path.join(r["run_dir"], f))
+            dst, data = os.path.join(dest, f), thinned(os.path.join(r["run_dir"], f), spec.get("keeps", ()))
             if os.path.isfile(dst) and pathlib.Path(dst).read_bytes() == data:
                 continue
             os.makedirs(os.path.dirname(dst), exist_ok=True)
@@ -1055,11 +1077,14 @@ def restore(campaign, out, python, notes):
     campaign.sh runs), and its record folder is named by that command's hash, as benchmark.sh names the record it plans.
     The latent study's copies are not restored: they are reruns of study runs, made in a worktree of their own for
     their final models, under the sweep and record names of the runs they rerun, so that restoring them would put a
-    rerun in place of the study's own run. Returns the records restored."""
+    rerun in place of the study's own run. A run two studies share is restored from the copy with the most bytes of
+    event files: the one that keeps the most tags (the studies' keeps nest), so that either study's collect finds its
+    tags in it. Returns the records restored."""
     restored, seen = [], set()
-    for path in sorted(glob.glob(os.path.join(out, "runs", "*", "*", "record.json"))):
-        if os.path.basename(os.path.dirname(os.path.dirname(path))) == "latent":
-            continue
+    paths = sorted(glob.glob(os.path.join(out, "runs", "*", "*", "record.json")))
+    paths = [p for p in paths if os.path.basename(os.path.dirname(os.path.dirname(p))) != "latent"]
+    size = lambda p: sum(os.path.getsize(os.path.join(os.path.dirname(p), f)) for f in event_files(os.path.dirname(p)))  # noqa: E731
+    for path in sorted(paths, key=lambda p: -size(p)):  # stable: equal sizes keep the paths' order
         r = json.loads(read(path))
         if r.get("exit_code") != "0":
             continue
@@ -1115,13 +1140,14 @@ def model_runs(campaign, sweep, only):
 
 
 def copy_run(r, dest_root, written):
-    """A finished record's run: its event files and record.json into dest_root/<run folder>/ (as collect copies)."""
+    """A finished record's run: its event files (thinned to KEPT) and record.json into dest_root/<run folder>/ (as
+    collect copies)."""
     dest = os.path.join(dest_root, os.path.basename(os.path.normpath(r["run_dir"])))
     for f in event_files(r["run_dir"]):
-        src, dst = os.path.join(r["run_dir"], f), os.path.join(dest, f)
-        if not (os.path.isfile(dst) and os.path.getsize(dst) == os.path.getsize(src)):
+        dst, data = os.path.join(dest, f), thinned(os.path.join(r["run_dir"], f))
+        if not (os.path.isfile(dst) and pathlib.Path(dst).read_bytes() == data):
             os.makedirs(os.path.dirname(dst), exist_ok=True)
-            shutil.copy2(src, dst)
+            pathlib.Path(dst).write_bytes(data)
             written.append(dst)
     record = {k: r[k] for k in ("sweep", "record", "cmd", "seconds", "exit_code", "host", "run_dir", "commit")}
     write_json(os.path.join(dest, "record.json"), record, written, only_if_changed=True)
@@ -1392,6 +1418,8 @@ def main():
     written, notes, failed = [], [], []
     for study in [s for s in STUDIES if s in options.study]:
         print(f"=== {study}", flush=True)
+        if options.report_only:
+            thin_copies(study, out, written)
         if study == "latent":
             ok = latent(campaign, out, command, options.report_only, written, notes)
         else:

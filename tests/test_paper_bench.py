@@ -696,3 +696,74 @@ def test_restore_gives_a_study_its_own_run_not_the_latent_studys_rerun(tmp_path)
     assert run_dir == str(new / "runs" / "HalfCheetah-v4__td3_gpt__1__100")
     assert (pathlib.Path(run_dir) / "events.out.tfevents.1.vm.1.0").read_bytes() == b"own"
     assert not (new / "runs" / "HalfCheetah-v4__td3_gpt__1__200").exists()
+
+
+def tags_of(run):
+    return set(logs.load_run(run).scalars)
+
+
+def test_a_studys_copies_keep_only_the_tags_its_reports_read(campaign, made, tmp_path):
+    """Study mujoco keeps the grad norms (its grad_norms.png), study rq2_sharing them too (its verdicts), study
+    mujoco_rest, which reads the same td3_gpt run, only the eval returns; --report-only thins copies made with more
+    tags to its study's, and the report from them is the same."""
+    root, _, ckpt_run = campaign
+    out, _ = made
+    folder = os.path.basename(ckpt_run)
+    assert tags_of(ckpt_run) == {"eval/episodic_return", *grad_series("separate", 2), *DROPPED}
+    assert tags_of(os.path.join(out, "runs", "rq2_sharing", folder)) == {"eval/episodic_return", *grad_series("separate", 2)}
+    elsewhere = str(tmp_path / "out")
+    paper("--campaign", root, "--out", elsewhere, "--study", "mujoco", "mujoco_rest")
+    rq2 = tags_of(os.path.join(out, "runs", "rq2_sharing", folder))
+    assert tags_of(os.path.join(elsewhere, "runs", "mujoco", folder)) == rq2
+    rest = os.path.join(elsewhere, "runs", "mujoco_rest", folder)
+    assert tags_of(rest) == {"eval/episodic_return"} and logs.load_run(rest).args == logs.load_run(ckpt_run).args
+    before = summary(elsewhere, "mujoco_rest")
+    # copies with more tags than the study reads (made before a study kept fewer): --report-only thins them
+    shutil.rmtree(os.path.join(elsewhere, "runs", "mujoco_rest", folder))
+    shutil.copytree(os.path.join(elsewhere, "runs", "mujoco", folder), rest)
+    (log,) = glob.glob(os.path.join(rest, "events.out.tfevents.*"))
+    stdout = paper("--report-only", "--out", elsewhere, "--study", "mujoco_rest")
+    assert tags_of(rest) == {"eval/episodic_return"} and rel_in(log, stdout)
+    after = summary(elsewhere, "mujoco_rest")
+    assert after["groups"] == before["groups"] and after["verdicts"] == before["verdicts"]
+    assert not rel_in(log, paper("--report-only", "--out", elsewhere, "--study", "mujoco_rest"))  # thinned: left alone
+
+
+def rel_in(path, stdout):
+    """Whether bench/paper.py's list of the files it wrote names path."""
+    return os.path.relpath(path, REPO) in stdout.split("\nwrote ")[-1] or path in stdout.split("\nwrote ")[-1]
+
+
+def test_the_kept_tags_of_a_shared_run_nest():
+    """Two studies that read one sweep share its runs, and --restore brings a shared run back from the copy with the
+    most bytes: that is the copy with every tag either study reads only if one study's keeps contain the other's."""
+    sys.path.insert(0, os.path.join(REPO, "bench"))
+    import paper as bench_paper
+
+    studies = bench_paper.STUDIES
+    for a in studies:
+        for b in studies:
+            if {s for s, _ in studies[a]["sweeps"]} & {s for s, _ in studies[b]["sweeps"]}:
+                ka, kb = set(studies[a].get("keeps", ())), set(studies[b].get("keeps", ()))
+                assert ka <= kb or kb <= ka, (a, b)
+
+
+def test_restore_takes_a_shared_run_from_the_copy_that_keeps_more(tmp_path):
+    """Study 1's td3_gpt run is copied by study mujoco (with its grad norms) and by study appb_scaling (its returns
+    alone, and its folder sorts first): --restore rebuilds the run from mujoco's copy, so that both studies collect
+    their tags from it on the new machine."""
+    out, new, python = tmp_path / "out", tmp_path / "campaign", "/nowhere/bin/python"
+    cmd = "/old/python td3_gpt.py --total-timesteps 100000 --env-id HalfCheetah-v4 --seed 1"
+    folder = "HalfCheetah-v4__td3_gpt__1__100"
+    for study, log in (("appb_scaling", b"returns"), ("mujoco", b"returns and grad norms")):
+        copy = out / "runs" / study / folder
+        copy.mkdir(parents=True)
+        (copy / "events.out.tfevents.1.vm.1.0").write_bytes(log)
+        record = dict(sweep="cpu_compare_mujoco", record="HalfCheetah-v4__td3_gpt__1__abcd1234", cmd=cmd, seconds=10,
+                      exit_code="0", host="vm", run_dir=f"/old/runs/{folder}", commit="0" * 40)  # fmt: skip
+        (copy / "record.json").write_text(json.dumps(record))
+    new.mkdir()
+    assert "restored 1 finished runs' records" in paper(
+        "--restore", "--campaign", str(new), "--out", str(out), "--python", python
+    )
+    assert (new / "runs" / folder / "events.out.tfevents.1.vm.1.0").read_bytes() == b"returns and grad norms"
