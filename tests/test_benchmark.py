@@ -8,6 +8,8 @@ and fails on request; one test runs a real 2-run sweep of td3_gpt.py on Pendulum
 import glob
 import itertools
 import os
+import pathlib
+import re
 import signal
 import subprocess
 import sys
@@ -468,6 +470,29 @@ def test_the_campaign_lanes_run_every_cpu_scale_run_once():
             assert sweep.returncode == 0, sweep.stderr
             every += sweep.stdout.splitlines()
     assert sorted(planned) == sorted(every)
+
+
+ARM_SWEEPS = [p for p in SWEEP_FILES if 'ARMS="${ARMS:-' in pathlib.Path(p).read_text()]
+
+
+@pytest.mark.parametrize("path", ARM_SWEEPS, ids=os.path.basename)
+def test_a_sweeps_arms_split_its_runs(path):
+    """ARMS=<arm> plans that arm's runs alone: the arms one at a time plan every run of the whole sweep once (so a
+    session can run one arm, another the rest), and an arm the sweep does not have fails before anything runs."""
+    arms = re.search(r'ARMS="\$\{ARMS:-([^}]*)\}"', pathlib.Path(path).read_text()).group(1).split()
+    assert len(arms) >= 2
+
+    def plan(env):
+        out = subprocess.run(["bash", path, "--dry-run"], env=env, capture_output=True, text=True, timeout=120)
+        return out.returncode, out.stdout.splitlines(), out.stderr
+
+    rc, every, _ = plan(ENV)
+    assert rc == 0 and every
+    each = [plan(dict(ENV, ARMS=arm)) for arm in arms]
+    assert all(rc == 0 and lines for rc, lines, _ in each)
+    assert sorted(line for _, lines, _ in each for line in lines) == sorted(every)
+    rc, lines, err = plan(dict(ENV, ARMS="no_such_arm"))
+    assert rc == 2 and not lines and f"unknown arm no_such_arm (ARMS: {' '.join(arms)})" in err
 
 
 @pytest.mark.parametrize("path", SWEEP_FILES, ids=os.path.basename)
