@@ -672,25 +672,35 @@ def test_latent_contrast_from_a_campaigns_models(tmp_path):
     assert v[0]["values_a"] == [rows[0]["knn_agreement"]] and v[0]["verdict"] == "not measured"  # one seed
 
 
+def write_copy(out, study, folder, log):
+    """A study's committed copy of study 1's td3_gpt HalfCheetah-v4 seed-1 run: one event file (log's bytes), its record."""
+    copy = out / "runs" / study / folder
+    copy.mkdir(parents=True)
+    (copy / "events.out.tfevents.1.vm.1.0").write_bytes(log)
+    cmd = "/old/python td3_gpt.py --total-timesteps 100000 --env-id HalfCheetah-v4 --seed 1"
+    record = dict(sweep="cpu_compare_mujoco", record="HalfCheetah-v4__td3_gpt__1__abcd1234", cmd=cmd, seconds=10,
+                  exit_code="0", host="vm", run_dir=f"/old/runs/{folder}", commit="0" * 40)  # fmt: skip
+    (copy / "record.json").write_text(json.dumps(record))
+
+
+def restore_one(out, new):
+    """--restore into the empty campaign new: the copies are of one run, so one record is restored."""
+    new.mkdir()
+    assert "restored 1 finished runs' records" in paper(
+        "--restore", "--campaign", str(new), "--out", str(out), "--python", "/nowhere/bin/python"
+    )
+
+
 def test_restore_gives_a_study_its_own_run_not_the_latent_studys_rerun(tmp_path):
     """Study 5's contrast reruns a study run under its sweep and record name (bench/paper.py latent): --restore
     rebuilds the record from the study's own copy, never from the rerun's, whichever sorts first."""
-    out, new, python = tmp_path / "out", tmp_path / "campaign", "/nowhere/bin/python"
-    cmd = "/old/python td3_gpt.py --total-timesteps 100000 --env-id HalfCheetah-v4 --seed 1"
+    out, new = tmp_path / "out", tmp_path / "campaign"
     for study, folder, log in (
         ("mujoco", "HalfCheetah-v4__td3_gpt__1__100", b"own"),
         ("latent", "HalfCheetah-v4__td3_gpt__1__200", b"rerun"),
     ):
-        copy = out / "runs" / study / folder
-        copy.mkdir(parents=True)
-        (copy / "events.out.tfevents.1.vm.1.0").write_bytes(log)
-        record = dict(sweep="cpu_compare_mujoco", record="HalfCheetah-v4__td3_gpt__1__abcd1234", cmd=cmd, seconds=10,
-                      exit_code="0", host="vm", run_dir=f"/old/runs/{folder}", commit="0" * 40)  # fmt: skip
-        (copy / "record.json").write_text(json.dumps(record))
-    new.mkdir()
-    assert "restored 1 finished runs' records" in paper(
-        "--restore", "--campaign", str(new), "--out", str(out), "--python", python
-    )
+        write_copy(out, study, folder, log)
+    restore_one(out, new)
     (rec,) = glob.glob(str(new / "runs" / "sweeps" / "cpu_compare_mujoco" / "*"))
     run_dir = (pathlib.Path(rec) / "run_dir").read_text().strip()
     assert run_dir == str(new / "runs" / "HalfCheetah-v4__td3_gpt__1__100")
@@ -752,18 +762,9 @@ def test_restore_takes_a_shared_run_from_the_copy_that_keeps_more(tmp_path):
     """Study 1's td3_gpt run is copied by study mujoco (with its grad norms) and by study appb_scaling (its returns
     alone, and its folder sorts first): --restore rebuilds the run from mujoco's copy, so that both studies collect
     their tags from it on the new machine."""
-    out, new, python = tmp_path / "out", tmp_path / "campaign", "/nowhere/bin/python"
-    cmd = "/old/python td3_gpt.py --total-timesteps 100000 --env-id HalfCheetah-v4 --seed 1"
+    out, new = tmp_path / "out", tmp_path / "campaign"
     folder = "HalfCheetah-v4__td3_gpt__1__100"
     for study, log in (("appb_scaling", b"returns"), ("mujoco", b"returns and grad norms")):
-        copy = out / "runs" / study / folder
-        copy.mkdir(parents=True)
-        (copy / "events.out.tfevents.1.vm.1.0").write_bytes(log)
-        record = dict(sweep="cpu_compare_mujoco", record="HalfCheetah-v4__td3_gpt__1__abcd1234", cmd=cmd, seconds=10,
-                      exit_code="0", host="vm", run_dir=f"/old/runs/{folder}", commit="0" * 40)  # fmt: skip
-        (copy / "record.json").write_text(json.dumps(record))
-    new.mkdir()
-    assert "restored 1 finished runs' records" in paper(
-        "--restore", "--campaign", str(new), "--out", str(out), "--python", python
-    )
+        write_copy(out, study, folder, log)
+    restore_one(out, new)
     assert (new / "runs" / folder / "events.out.tfevents.1.vm.1.0").read_bytes() == b"returns and grad norms"
